@@ -1,0 +1,1 @@
+"""Shared, dependency-free helpers: atomic artifact I/O, params, rotation math."""
