@@ -1,0 +1,49 @@
+stages:
+  synthesize:
+    cmd: python stages/synthesize.py --out data/raw/synth --metrics metrics/synth.json
+    deps:
+      - stages/synthesize.py
+      - phygile/data/synth
+      - phygile/robot
+      - phygile/core
+    params:
+      - synthesize
+      - robot
+    outs:
+      - data/raw/synth
+    metrics:
+      - metrics/synth.json:
+          cache: false
+
+  ingest:
+    cmd: python stages/ingest.py --out data/processed/motions.parquet --report data/processed/ingest_report.json
+    deps:
+      - stages/ingest.py
+      - data/raw/synth
+      - phygile/data/ingest.py
+      - phygile/data/formats.py
+      - phygile/data/captions.py
+      - phygile/data/motion.py
+      - phygile/robot
+    params:
+      - ingest
+      - features.fps
+      - robot
+    outs:
+      - data/processed/motions.parquet
+      - data/processed/ingest_report.json
+
+  features:
+    cmd: python stages/features.py --motions data/processed/motions.parquet --out data/processed/features --stats data/processed/feature_stats.json
+    deps:
+      - stages/features.py
+      - data/processed/motions.parquet
+      - phygile/features
+      - phygile/robot
+      - phygile/core
+    params:
+      - features
+      - robot
+    outs:
+      - data/processed/features
+      - data/processed/feature_stats.json

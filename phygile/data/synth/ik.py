@@ -1,0 +1,98 @@
+"""Leg inverse kinematics: 6-DoF ankle-roll-link pose targets for both legs given the pelvis pose.
+
+Damped least squares (Levenberg–Marquardt style) per frame with ``mj_kinematics`` + ``mj_jacBody``,
+warm-started from the previous frame's solution and clamped to the (margin-shrunk) joint limits.
+The two legs are decoupled once the pelvis pose is given, so each solve is two 6×6 systems.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from phygile.core.rotations import quat_to_mat
+from phygile.robot.g1 import G1
+
+LEG_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
+#: Sole sphere centres in the ankle_roll_link frame (x, z) and their radius (Menagerie G1).
+SOLE_X = (-0.05, 0.12)
+SOLE_Z = -0.03
+SOLE_RADIUS = 0.005
+
+
+def ankle_height(pitch: np.ndarray | float) -> np.ndarray:
+    """Ankle-roll-link origin height that puts the lowest sole sphere bottom on z = 0 for a foot pitch."""
+    p = np.asarray(pitch, dtype=np.float64)
+    zs = np.stack([-x * np.sin(p) + SOLE_Z * np.cos(p) for x in SOLE_X], axis=-1)
+    return -(zs.min(axis=-1) - SOLE_RADIUS)
+
+
+def safe_limits(robot: G1, margin: float = 0.02) -> np.ndarray:
+    """Joint limits (29, 2) shrunk by ``margin`` rad on each side."""
+    lim = robot.joint_limits.copy()
+    lim[:, 0] += margin
+    lim[:, 1] -= margin
+    return lim
+
+
+class LegIK:
+    """Per-frame damped-least-squares IK for both legs (joints 0..11 in Unitree order)."""
+
+    def __init__(self, robot: G1, margin: float = 0.02, damping: float = 1e-4, iters: int = 30,
+                 tol: float = 1e-7) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = mujoco.MjData(self.model)
+        self.bodies = [robot.body_id(n) for n in LEG_BODIES]
+        self.dofs = [robot.dof_adr[0:6], robot.dof_adr[6:12]]
+        self.lim = safe_limits(robot, margin)[:12]
+        self.damping = damping
+        self.iters = iters
+        self.tol = tol
+        self._jp = np.zeros((3, self.model.nv))
+        self._jr = np.zeros((3, self.model.nv))
+
+    def solve(self, root_pos: np.ndarray, root_quat: np.ndarray, foot_pos: np.ndarray, foot_quat: np.ndarray,
+              q0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Leg angles (T, 12) and the final task-space residual norm per frame (T,).
+
+        ``root_quat`` and ``foot_quat`` are wxyz; ``foot_pos``/``foot_quat`` are (T, 2, ·) for (left, right).
+        """
+        t = root_pos.shape[0]
+        rmat = quat_to_mat(foot_quat)  # (T, 2, 3, 3)
+        out = np.empty((t, 12))
+        res = np.empty(t)
+        q = np.clip(np.asarray(q0, dtype=np.float64).copy(), self.lim[:, 0], self.lim[:, 1])
+        d = self.data
+        d.qpos[:] = 0.0
+        for i in range(t):
+            d.qpos[0:3] = root_pos[i]
+            d.qpos[3:7] = root_quat[i]
+            q, res[i] = self._solve_frame(q, foot_pos[i], rmat[i])
+            out[i] = q
+        return out, res
+
+    def _solve_frame(self, q: np.ndarray, tpos: np.ndarray, tmat: np.ndarray) -> tuple[np.ndarray, float]:
+        m, d = self.model, self.data
+        lam = self.damping * np.eye(6)
+        err_norm = np.inf
+        for _ in range(self.iters):
+            d.qpos[7:19] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            errs = []
+            for leg, (b, dofs) in enumerate(zip(self.bodies, self.dofs, strict=True)):
+                e = np.empty(6)
+                e[:3] = tpos[leg] - d.xpos[b]
+                r = tmat[leg] @ d.xmat[b].reshape(3, 3).T
+                e[3:] = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+                errs.append(e)
+                mujoco.mj_jacBody(m, d, self._jp, self._jr, b)
+                jac = np.vstack([self._jp[:, dofs], self._jr[:, dofs]])
+                dq = jac.T @ np.linalg.solve(jac @ jac.T + lam, e)
+                q[6 * leg: 6 * leg + 6] += dq
+            np.clip(q, self.lim[:, 0], self.lim[:, 1], out=q)
+            err_norm = float(max(np.linalg.norm(errs[0]), np.linalg.norm(errs[1])))
+            if err_norm < self.tol:
+                break
+        return q, err_norm
