@@ -47,3 +47,38 @@ stages:
     outs:
       - data/processed/features
       - data/processed/feature_stats.json
+
+  label:
+    cmd: python stages/label.py --motions data/processed/motions.parquet --manifest data/raw/synth/manifest.json --out data/processed/difficulty.parquet --metrics metrics/label.json
+    deps:
+      - stages/label.py
+      - data/processed/motions.parquet
+      - data/raw/synth
+      - phygile/label
+      - tests/data/human_captions.csv
+    params:
+      - label
+    outs:
+      - data/processed/difficulty.parquet
+    metrics:
+      - metrics/label.json:
+          cache: false
+
+  tags:
+    cmd: python stages/tags.py --motions data/processed/motions.parquet --out data/processed/asfo.parquet --stats data/processed/tag_stats.json --plot metrics/tag_frequency.csv
+    deps:
+      - stages/tags.py
+      - data/processed/motions.parquet
+      - phygile/asfo
+      - phygile/label
+    params:
+      - tags
+    outs:
+      - data/processed/asfo.parquet
+      - data/processed/tag_stats.json
+    plots:
+      - metrics/tag_frequency.csv:
+          cache: false
+          x: tag
+          y: [before, after]
+          template: bar_horizontal

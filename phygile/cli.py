@@ -64,6 +64,30 @@ def cmd_features(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_label(args: argparse.Namespace) -> int:
+    from phygile.label.stage import run_label
+
+    params = load_params(args.params)
+    metrics = run_label(section(params, "label"), Path(args.motions), Path(args.manifest) if args.manifest else None,
+                        Path(args.out))
+    write_json(args.metrics, metrics)
+    lib = metrics.get("library", {})
+    hum = metrics.get("human", {})
+    print(f"label [{metrics['backend']}]: {metrics['clips']} clips, {metrics['excluded']} excluded (levels 11-12), "
+          f"library exact {lib.get('exact', float('nan')):.3f} / ±1 {lib.get('within_1', float('nan')):.3f}, "
+          f"human exact {hum.get('exact', float('nan')):.3f}, fallbacks {metrics['fallbacks']}")
+    return 0
+
+
+def cmd_tags(args: argparse.Namespace) -> int:
+    from phygile.asfo.stage import run_tags
+
+    params = load_params(args.params)
+    summary = run_tags(section(params, "tags"), Path(args.motions), Path(args.out), Path(args.stats), Path(args.plot))
+    print(f"tags: {summary}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="phygile", description=__doc__)
     p.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
@@ -85,6 +109,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="data/processed/features")
     s.add_argument("--stats", default="data/processed/feature_stats.json")
     s.set_defaults(func=cmd_features)
+
+    s = sub.add_parser("label", help="12-level motor-difficulty labels (offline lexicon + MiniLM, or an LLM)")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--manifest", default="data/raw/synth/manifest.json", help="ground truth for the accuracy metrics")
+    s.add_argument("--out", default="data/processed/difficulty.parquet")
+    s.add_argument("--metrics", default="metrics/label.json")
+    s.set_defaults(func=cmd_label)
+
+    s = sub.add_parser("tags", help="ASFO action tags, oversampling multipliers r_j and mirror probabilities")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--out", default="data/processed/asfo.parquet")
+    s.add_argument("--stats", default="data/processed/tag_stats.json")
+    s.add_argument("--plot", default="metrics/tag_frequency.csv")
+    s.set_defaults(func=cmd_tags)
     return p
 
 

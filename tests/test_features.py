@@ -20,7 +20,7 @@ from phygile.features.extract import (
 )
 from phygile.features.inverse import features_to_motion
 from phygile.features.stats import FeatureStats, compute_stats
-from phygile.robot import JOINT_NAMES, G1
+from phygile.robot import G1, JOINT_NAMES
 
 FPS = 30.0
 Z = np.array([0.0, 0.0, 1.0])
@@ -29,7 +29,7 @@ J = {n: i for i, n in enumerate(JOINT_NAMES)}
 
 def synth_clip(robot: G1, rng: np.random.Generator, seconds: float = 10.0, clip_id: str = "synth") -> MotionClip:
     """Smooth plausible clip: sinusoidal joints within limits, turning walk with pitch/roll sway."""
-    t = np.arange(int(round(seconds * FPS))) / FPS
+    t = np.arange(round(seconds * FPS)) / FPS
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     amp = (hi - lo) / 2 * rng.uniform(0.1, 0.4, 29)
     dof = (lo + hi) / 2 + amp * np.sin(2 * np.pi * rng.uniform(0.2, 1.5, 29) * t[:, None] + rng.uniform(0, 6.3, 29))

@@ -7,7 +7,7 @@ import pytest
 
 from phygile.asfo.mirror import mirror_captions, mirror_tags, mirror_text
 from phygile.asfo.oversampling import asfo, oversampled_frequencies, round_half_up
-from phygile.core.rotations import quat_yaw, quat_to_mat
+from phygile.core.rotations import quat_to_mat, quat_yaw
 from phygile.data.mirror import REFLECT, mirror_clip
 from phygile.data.motion import Caption, MotionClip
 from phygile.robot import JOINT_NAMES

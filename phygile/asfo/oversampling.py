@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 
 def round_half_up(x: float) -> int:
-    return int(math.floor(x + 0.5))
+    return math.floor(x + 0.5)
 
 
 @dataclass

@@ -23,7 +23,7 @@ from phygile.data.captions import CaptionIndex, read_captions
 from phygile.data.errors import FormatError
 from phygile.data.formats import FORMATS, read_motion
 from phygile.data.motion import Caption, MotionClip
-from phygile.robot.g1 import JOINT_NAMES, G1
+from phygile.robot.g1 import G1, JOINT_NAMES
 
 
 class IngestError(RuntimeError):

@@ -173,3 +173,11 @@ def read_motions(path: str | os.PathLike[str], clip_ids: Iterable[str] | None = 
 
         table = table.filter(pc.is_in(table.column("clip_id"), value_set=pa.array(list(clip_ids), pa.string())))
     return list(table_to_clips(table))
+
+
+def read_captions_only(path: str | os.PathLike[str]) -> list[tuple[str, list[Caption]]]:
+    """(clip_id, captions) per clip of ``motions.parquet`` without loading the motion arrays."""
+    t = pq.read_table(path, columns=["clip_id", "captions"])
+    ids = t.column("clip_id").to_pylist()
+    caps = t.column("captions").to_pylist()
+    return [(cid, [Caption(c["text"], c["start"], c["end"]) for c in cs]) for cid, cs in zip(ids, caps, strict=True)]

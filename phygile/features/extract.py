@@ -38,10 +38,10 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from phygile.core.rotations import mat_to_6d, quat_conj, quat_log, quat_mul, quat_rotate, quat_yaw, yaw_quat
+from phygile.core.rotations import quat_conj, quat_log, quat_mul, quat_rotate, quat_yaw, yaw_quat
 from phygile.data.motion import MotionClip
 from phygile.features import layout as L
-from phygile.robot.g1 import FOOT_CONTACT_BODIES, HAND_CONTACT_POINTS, RIC_POINTS, VEL_POINTS, G1
+from phygile.robot.g1 import FOOT_CONTACT_BODIES, G1, HAND_CONTACT_POINTS, RIC_POINTS, VEL_POINTS
 from phygile.robot.kinematics import surface_points
 
 
@@ -107,20 +107,15 @@ def body_fk(robot: G1, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def point_positions(robot: G1, names: Iterable[str], xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-    """World positions (T, P, 3) of named bodies / sites from body FK (sites = body pose ∘ site_pos)."""
+    """World positions (T, P, 3) of named bodies / sites from body FK (site = body pose ∘ site_pos)."""
     m = robot.model
-    bodies, offsets = [], []
-    for name in names:
-        kind, idx = robot.point_ref(name)
+    refs = [robot.point_ref(n) for n in names]
+    bodies = np.array([int(m.site_bodyid[i]) if k == "site" else i for k, i in refs])
+    out = xpos[:, bodies]
+    for p, (kind, idx) in enumerate(refs):
         if kind == "site":
-            bodies.append(int(m.site_bodyid[idx]))
-            offsets.append(m.site_pos[idx])
-        else:
-            bodies.append(idx)
-            offsets.append(np.zeros(3))
-    b = np.asarray(bodies)
-    off = np.asarray(offsets)
-    return xpos[:, b] + np.einsum("tpij,pj->tpi", xmat[:, b], off)
+            out[:, p] += xmat[:, bodies[p]] @ m.site_pos[idx]
+    return out
 
 
 def _subtree(model: mujoco.MjModel, body: int) -> set[int]:
@@ -177,7 +172,7 @@ def forward_diff(x: np.ndarray, dt: float) -> np.ndarray:
 
 def angular_velocity(quat: np.ndarray, dt: float) -> np.ndarray:
     """World-frame angular velocity log(R_{t+1} R_tᵀ)/dt (T, 3), forward difference as :func:`forward_diff`."""
-    out = np.zeros(quat.shape[:-1] + (3,))
+    out = np.zeros((*quat.shape[:-1], 3))
     if quat.shape[0] > 1:
         out[:-1] = quat_log(quat_mul(quat[1:], quat_conj(quat[:-1]))) / dt
         out[-1] = out[-2]
@@ -199,6 +194,22 @@ def hand_contacts(height: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
 
 # -- extraction ----------------------------------------------------------------------------------
 
+def _index(ids: np.ndarray) -> slice | np.ndarray:
+    """A slice when ``ids`` is a contiguous ascending run (a view instead of a gather)."""
+    ids = np.asarray(ids)
+    if ids.size and np.array_equal(ids, np.arange(ids[0], ids[0] + ids.size)):
+        return slice(int(ids[0]), int(ids[0]) + ids.size)
+    return ids
+
+
+def _heading_into(out: np.ndarray, v: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:
+    """out[...] = H_tᵀ v, writing straight into a (float32) feature view; c, s broadcastable to v[..., 0]."""
+    x, y = v[..., 0], v[..., 1]
+    out[..., 0] = c * x + s * y
+    out[..., 1] = c * y - s * x
+    out[..., 2] = v[..., 2]
+
+
 def extract_features(robot: G1, clip: MotionClip, cfg: FeatureConfig | None = None) -> np.ndarray:
     """Features (T, 262) float32 of a clip already at ``cfg.fps`` (see module docstring)."""
     cfg = cfg or FeatureConfig()
@@ -212,32 +223,34 @@ def extract_features(robot: G1, clip: MotionClip, cfg: FeatureConfig | None = No
     xpos, xmat = body_fk(robot, np.concatenate([root_pos, root_quat, clip.dof_pos], axis=1))
     psi = quat_yaw(root_quat)
     c, s = np.cos(psi), np.sin(psi)
+    c1, s1 = c[:, None], s[:, None]
 
     feats = np.empty((t, L.DIM), dtype=np.float32)
-    feats[:, L.ROOT_ANGVEL] = to_heading(angular_velocity(root_quat, dt), c, s)
-    feats[:, L.ROOT_LINVEL] = to_heading(forward_diff(root_pos, dt), c, s)
+    _heading_into(feats[:, L.ROOT_ANGVEL], angular_velocity(root_quat, dt), c, s)
+    _heading_into(feats[:, L.ROOT_LINVEL], forward_diff(root_pos, dt), c, s)
     feats[:, L.ROOT_HEIGHT] = root_pos[:, 2]
 
-    vel_pts = point_positions(robot, VEL_POINTS, xpos, xmat)  # RIC_POINTS first, then the root
+    pts = point_positions(robot, VEL_POINTS, xpos, xmat)  # the 12 RIC_POINTS, then the root
     n_ric = len(RIC_POINTS)
-    feats[:, L.P_RIC] = to_heading(vel_pts[:, :n_ric] - root_pos[:, None], c, s).reshape(t, -1)
+    _heading_into(feats[:, L.P_RIC].reshape(t, n_ric, 3), pts[:, :n_ric] - root_pos[:, None], c1, s1)
 
-    # H_tᵀ R: rotate the rows (the world-axis components) of each body matrix.
-    rot = xmat[:, robot.joint_bodies]
-    r0, r1 = rot[:, :, 0], rot[:, :, 1]
-    cc, ss = c[:, None, None], s[:, None, None]
-    rot_h = np.stack([cc * r0 + ss * r1, cc * r1 - ss * r0, rot[:, :, 2]], axis=2)
-    feats[:, L.ROT6D] = mat_to_6d(rot_h).reshape(t, -1)
+    # 6D of H_tᵀ R: columns 0, 1 of each body matrix; its rows 0 and 1 are rotated by −ψ_t, row 2 kept.
+    rot = xmat[:, _index(robot.joint_bodies), :, :2]  # (T, 29, row, column)
+    nb = rot.shape[1]
+    r0 = np.ascontiguousarray(rot[:, :, 0]).reshape(t, -1)
+    r1 = np.ascontiguousarray(rot[:, :, 1]).reshape(t, -1)
+    out = feats[:, L.ROT6D].reshape(t, nb, 2, 3)  # (T, 29, column, row) = mat_to_6d order
+    out[..., 0] = (c1 * r0 + s1 * r1).reshape(t, nb, 2)
+    out[..., 1] = (c1 * r1 - s1 * r0).reshape(t, nb, 2)
+    out[..., 2] = rot[:, :, 2]
 
-    world_vel = forward_diff(vel_pts, dt)
-    feats[:, L.LOCAL_VEL] = to_heading(world_vel, c, s).reshape(t, -1)
+    world_vel = forward_diff(pts, dt)
+    _heading_into(feats[:, L.LOCAL_VEL].reshape(t, len(VEL_POINTS), 3), world_vel, c1, s1)
 
-    foot_idx = [VEL_POINTS.index(n) for n in FOOT_CONTACT_BODIES]
-    feats[:, L.FOOT_CONTACT] = foot_contacts(
-        vel_pts[:, foot_idx, 2], world_vel[:, foot_idx], stance_offsets(robot), cfg
-    )
-    hand_idx = [VEL_POINTS.index(n) for n in HAND_CONTACT_POINTS]
-    feats[:, L.HAND_CONTACT] = hand_contacts(vel_pts[:, hand_idx, 2], cfg)
+    foot = [VEL_POINTS.index(n) for n in FOOT_CONTACT_BODIES]
+    feats[:, L.FOOT_CONTACT] = foot_contacts(pts[:, foot, 2], world_vel[:, foot], stance_offsets(robot), cfg)
+    hand = [VEL_POINTS.index(n) for n in HAND_CONTACT_POINTS]
+    feats[:, L.HAND_CONTACT] = hand_contacts(pts[:, hand, 2], cfg)
     return feats
 
 

@@ -33,7 +33,7 @@ from phygile.core.rotations import (
 )
 from phygile.data.motion import MotionClip
 from phygile.features import layout as L
-from phygile.robot.g1 import NUM_DOF, G1
+from phygile.robot.g1 import G1, NUM_DOF
 
 
 def kabsch(u: np.ndarray, b: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:

@@ -2,12 +2,12 @@
 
 from phygile.robot.g1 import (
     FOOT_CONTACT_BODIES,
+    G1,
     HAND_CONTACT_POINTS,
     JOINT_NAMES,
     NUM_DOF,
     RIC_POINTS,
     VEL_POINTS,
-    G1,
     G1Config,
     default_mjcf_path,
 )
@@ -15,11 +15,11 @@ from phygile.robot.g1 import (
 __all__ = [
     "FOOT_CONTACT_BODIES",
     "G1",
-    "G1Config",
     "HAND_CONTACT_POINTS",
     "JOINT_NAMES",
     "NUM_DOF",
     "RIC_POINTS",
     "VEL_POINTS",
+    "G1Config",
     "default_mjcf_path",
 ]

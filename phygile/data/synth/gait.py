@@ -17,6 +17,10 @@ from phygile.data.synth.ik import ankle_height
 from phygile.data.synth.plan import HIP_HALF_WIDTH, Plan, Style, neutral_plan, reach_height
 
 G = 9.81
+#: Lowest pelvis height at which a flat rear stance foot stays within the ankle dorsiflexion limit.
+MIN_WALK_Z = 0.69
+#: Peak toe-down foot pitch mid-swing (keeps the ankle inside its dorsiflexion limit).
+SWING_PITCH = 0.35
 
 
 def min_jerk(s: np.ndarray | float) -> np.ndarray:
@@ -81,8 +85,14 @@ def place_feet(plan: Plan, steps: list[Step], style: Style, swing_h: float | lis
         sel = (t > st.lift) & (t < st.land)
         s = (t[sel] - st.lift) / (st.land - st.lift)
         b = min_jerk(s)[:, None]
-        plan.foot_pos[sel, st.side, :2] = cur[st.side][:2] * (1 - b) + tgt[:2] * b
+        world = cur[st.side][:2] * (1 - b) + tgt[:2] * b
+        i0, i1 = int(round(st.lift * plan.fps)), min(int(round(st.land * plan.fps)), len(t) - 1)
+        rel0, rel1 = cur[st.side][:2] - path_xy[i0], tgt[:2] - path_xy[i1]
+        body = path_xy[sel] + rel0 * (1 - b) + rel1 * b
+        w = (min_jerk(s / 0.3) * min_jerk((1 - s) / 0.3))[:, None]
+        plan.foot_pos[sel, st.side, :2] = (1 - w) * world + w * body
         plan.foot_pos[sel, st.side, 2] = z0 + float(heights[k]) * bump(s)
+        plan.foot_pitch[sel, st.side] = SWING_PITCH * bump(s)
         plan.foot_yaw[sel, st.side] = cur_yaw[st.side] * (1 - b[:, 0]) + yaw * b[:, 0]
         plan.contact[sel, st.side] = False
         after = t >= st.land
@@ -153,8 +163,9 @@ def walk(style: Style, fps: float, seconds: float, family: str, gait: Gait, v_fw
     plan.pelvis_pos[:, 0] += -np.sin(yaw) * shift
     plan.pelvis_pos[:, 1] += np.cos(yaw) * shift
     active = env > 0
-    z_ok = reach_height(hip_offsets(plan).max(axis=1) + 0.02)
-    z_walk = min(style.stand_z, float(z_ok[active].min()) if active.any() else style.stand_z) - 0.005
+    z_ok = reach_height(hip_offsets(plan).max(axis=1) + 0.01) - 0.01
+    z_walk = min(style.stand_z, float(z_ok[active].min()) if active.any() else style.stand_z)
+    z_walk = max(z_walk, MIN_WALK_Z)
     zenv = envelope(t, t0 - 0.25, steps[-1].land + 0.1, 0.45)
     bob = 0.008 * np.cos(2 * np.pi * (t - t0) / gait.period) * env
     plan.pelvis_pos[:, 2] = style.stand_z + (z_walk - style.stand_z) * zenv + bob
@@ -192,7 +203,7 @@ def run(style: Style, fps: float, seconds: float, family: str, gait: Gait, speed
     place_feet(plan, steps, style, gait.swing_h, xy, yaw, gait.stance)
     plan.flight = in_flight.copy()
     plan.pelvis_pos[:, 2] = _bounce(t, flights, style.stand_z,
-                                    float(reach_height(speed * gait.stance / 2 + 0.05)), t0)
+                                    float(reach_height(speed * gait.stance / 2 + 0.02)) - 0.01, t0)
     plan.pelvis_rpy[:, 1] = 0.04 + 0.05 * v
     return plan
 

@@ -49,6 +49,9 @@ class LegIK:
         self.damping = damping
         self.iters = iters
         self.tol = tol
+        self.guess = np.clip(np.array([-0.3, 0.0, 0.0, 0.6, -0.3, 0.0] * 2), self.lim[:, 0], self.lim[:, 1])
+        self.retry_tol = 1e-4
+        self.max_step = 0.25
         self._jp = np.zeros((3, self.model.nv))
         self._jr = np.zeros((3, self.model.nv))
 
@@ -68,15 +71,22 @@ class LegIK:
         for i in range(t):
             d.qpos[0:3] = root_pos[i]
             d.qpos[3:7] = root_quat[i]
+            prev = q.copy()
             q, res[i] = self._solve_frame(q, foot_pos[i], rmat[i])
+            if res[i] > self.retry_tol:  # lost the branch: restart from the previous frame / the guess
+                for start in (prev, self.guess):
+                    q2, r2 = self._solve_frame(start.copy(), foot_pos[i], rmat[i], iters=4 * self.iters)
+                    if r2 < res[i]:
+                        q, res[i] = q2, r2
             out[i] = q
         return out, res
 
-    def _solve_frame(self, q: np.ndarray, tpos: np.ndarray, tmat: np.ndarray) -> tuple[np.ndarray, float]:
+    def _solve_frame(self, q: np.ndarray, tpos: np.ndarray, tmat: np.ndarray,
+                     iters: int | None = None) -> tuple[np.ndarray, float]:
         m, d = self.model, self.data
         lam = self.damping * np.eye(6)
         err_norm = np.inf
-        for _ in range(self.iters):
+        for _ in range(iters or self.iters):
             d.qpos[7:19] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
@@ -90,7 +100,8 @@ class LegIK:
                 mujoco.mj_jacBody(m, d, self._jp, self._jr, b)
                 jac = np.vstack([self._jp[:, dofs], self._jr[:, dofs]])
                 dq = jac.T @ np.linalg.solve(jac @ jac.T + lam, e)
-                q[6 * leg: 6 * leg + 6] += dq
+                scale = min(1.0, self.max_step / (np.abs(dq).max() + 1e-12))
+                q[6 * leg: 6 * leg + 6] += scale * dq
             np.clip(q, self.lim[:, 0], self.lim[:, 1], out=q)
             err_norm = float(max(np.linalg.norm(errs[0]), np.linalg.norm(errs[1])))
             if err_norm < self.tol:

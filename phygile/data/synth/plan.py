@@ -18,10 +18,10 @@ from phygile.data.synth.ik import LegIK, ankle_height, safe_limits
 from phygile.robot.g1 import G1
 
 #: Hip-pitch-joint height above the pelvis origin plus the sole thickness (m), and the usable
-#: hip-to-ankle length (95 % of the straight leg) used to keep every stance target reachable.
+#: hip-to-ankle length (~98 % of the straight leg, fitted to IK reachability) used to keep every stance target reachable.
 HIP_DROP = 0.103
 SOLE = 0.035
-LEG_REACH = 0.62
+LEG_REACH = 0.645
 HIP_HALF_WIDTH = 0.1185
 
 

@@ -1,0 +1,457 @@
+"""Action lexicon of the offline difficulty labeler (paper appendix "Neuro-Control Difficulty Taxonomy").
+
+The lexicon is *data*: :data:`ACTION_TABLE` maps each canonical action tag to its base level on the
+12-level taxonomy, its loads on the four sub-dimensions (motor planning, predictive control,
+balance / multisensory integration, contextual / environmental constraint; 0..1), whether it is
+side-specific, and its trigger patterns. A pattern is a space-separated token sequence in plain
+English; ``a|b`` lists alternatives for one token and ``*`` skips 0..3 words of the same clause
+(``"walk|stroll * backward"`` matches "strolls slowly backwards"). Patterns and captions pass through
+the same tiny rule-based lemmatizer (:func:`lemma`), so inflections ("walks", "walking", "walked")
+need not be listed.
+
+:func:`find_actions` tokenises a caption, marks clause boundaries ("then", "while", "and", "after",
+"before", ",", ";", ...), matches patterns longest-first, drops hits inside a negation scope
+("without jumping", "instead of running") and attaches a side qualifier ("kick_left") to
+side-specific actions when "left" / "right" occurs in the same clause.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+
+# ----------------------------------------------------------------------------------------------
+# lemmatizer
+# ----------------------------------------------------------------------------------------------
+
+#: Irregular and awkward forms → base form (the base form is then stemmed like any other word).
+IRREGULAR: dict[str, str] = {
+    "ran": "run", "spun": "spin", "swam": "swim", "swum": "swim", "flew": "fly", "flown": "fly",
+    "knelt": "kneel", "sat": "sit", "stood": "stand", "went": "go", "gone": "go", "goes": "go",
+    "going": "go", "does": "do", "did": "do", "doing": "do", "done": "do", "threw": "throw",
+    "thrown": "throw", "leapt": "leap", "fell": "fall", "fallen": "fall", "got": "get", "gotten": "get",
+    "took": "take", "taken": "take", "made": "make", "rode": "ride", "ridden": "ride", "lay": "lie",
+    "lies": "lie", "lying": "lie", "laying": "lie", "lain": "lie", "swung": "swing", "struck": "strike",
+    "bent": "bend", "caught": "catch", "held": "hold", "kept": "keep", "slid": "slide", "strode": "stride",
+    "crept": "creep", "shook": "shake", "began": "begin", "came": "come", "hung": "hang", "sprang": "spring",
+    "sprung": "spring", "feet": "foot", "tries": "try", "dove": "dive", "hid": "hide", "stuck": "stick",
+    "backwards": "backward", "forwards": "forward", "afterwards": "afterward", "upwards": "upward",
+    "downwards": "downward", "towards": "toward",
+}
+
+
+def stem(word: str) -> str:
+    """Crude suffix stripper (plural / -ing / -ed / -ies, final e, doubled consonant).
+
+    Not a linguistic lemmatizer: it only has to map the inflections of one verb to the same key,
+    and it is applied to lexicon patterns and captions alike.
+    """
+    w = word
+    if len(w) <= 3:
+        return w
+    if (w.endswith("ies") or w.endswith("ied")) and len(w) > 4:
+        w = w[:-3] + "y"
+    elif w.endswith("ing") and len(w) >= 6:
+        w = w[:-3]
+    elif w.endswith("ed") and len(w) >= 5:
+        w = w[:-2]
+    elif w.endswith("s") and not w.endswith(("ss", "us", "is")):
+        w = w[:-1]
+    if w.endswith("e") and len(w) > 3:
+        w = w[:-1]
+    if len(w) > 3 and w[-1] == w[-2] and w[-1] not in "aeiou":
+        w = w[:-1]
+    return w
+
+
+@lru_cache(maxsize=65536)
+def lemma(word: str) -> str:
+    """Lower-cased, irregular-resolved, stemmed key of one word (``"ran"`` → ``"run"``)."""
+    w = word.lower()
+    return stem(IRREGULAR.get(w, w))
+
+
+_TOKEN_RE = re.compile(r"[a-z0-9]+|[,;.!?:&]")
+
+
+def tokenize(text: str) -> list[str]:
+    """Lower-case words and boundary punctuation; hyphens, slashes and apostrophes split words."""
+    t = text.lower().replace("n't", " not").replace("’", "'")
+    t = re.sub(r"'s\b", "", t)
+    return _TOKEN_RE.findall(t)
+
+
+def normalize(text: str) -> list[str]:
+    """Tokens of ``text`` as lemma keys (punctuation boundaries kept as ``","``)."""
+    return ["," if tok in ",;.!?:&" else lemma(tok) for tok in tokenize(text)]
+
+
+# ----------------------------------------------------------------------------------------------
+# clause boundaries, negation, sides
+# ----------------------------------------------------------------------------------------------
+
+#: Words that open a new clause (after lemmatisation). "as" is left out ("as if kicking a ball").
+BOUNDARY_WORDS = frozenset(lemma(w) for w in (
+    "then", "while", "and", "after", "before", "afterwards", "but", "until", "next", "finally",
+    "also", "plus", "whilst", "meanwhile", "later", "once", "when", "subsequently",
+)) | {","}
+#: Multi-word boundaries collapsed into one boundary token.
+BOUNDARY_PHRASES = (("follow", "by"), ("as", "well", "as"), ("at", "the", "same", "time"))
+
+#: Negation cues; their scope runs to the end of the clause.
+NEGATION_PHRASES = tuple(tuple(lemma(w) for w in p.split()) for p in (
+    "without", "not", "no", "never", "instead of", "rather than", "avoid", "refrain from", "nor",
+    "no longer", "stop", "quit", "cease",
+))
+SIDE_WORDS = {"left": "left", "right": "right"}
+_NOT_A_SIDE_AFTER = frozenset(lemma(w) for w in ("away", "now", "after", "before", "there", "here", "back"))
+SIDE_WINDOW = 8  # max token distance between an action and its side word
+
+
+# ----------------------------------------------------------------------------------------------
+# the action table
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """One canonical action: taxonomy level, sub-dimension loads and trigger patterns."""
+
+    tag: str
+    level: int
+    loads: tuple[float, float, float, float]  # motor_planning, predictive_control, balance, contextual
+    sided: bool
+    patterns: tuple[str, ...]
+    description: str = ""
+
+
+def _spec(tag: str, level: int, loads: tuple[float, float, float, float], sided: bool,
+          patterns: str, description: str = "") -> ActionSpec:
+    return ActionSpec(tag, level, loads, sided, tuple(p.strip() for p in patterns.split(";") if p.strip()),
+                      description)
+
+
+_LOCO = "walk|stroll|amble|pace|march|stride|step|move|go|wander|saunter|trudge|shuffle|tiptoe|limp|strut|head|travel|stagger"
+
+#: tag → spec. Levels follow the taxonomy table (Easy 1–4, Medium 5–7, Hard 8–10, Incompatible 11,
+#: Infeasible 12); patterns are ``;``-separated.
+ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
+    # --- Easy: near-static, upper body (1)
+    _spec("stand", 1, (0.05, 0.0, 0.1, 0.0), False,
+          "stand; stand still; stand in place; stand idle; stand there; remain still; stay still; stay in place;"
+          "keep still; be still; remain stationary; stay put; idle; do nothing; stand motionless; hold still;"
+          "remain stand; stand around; wait; pause; rest; stop", "standing still"),
+    _spec("raise_arm", 1, (0.1, 0.05, 0.05, 0.0), True,
+          "raise|lift|put|hold|stretch|throw|extend|bring arm|hand|arms|hands;"
+          "raise|lift|put|hold|throw|bring * arm|hand|up|overhead; hand|arm|arms up; arm|arms overhead;"
+          "reach up|upward|overhead; raise; put * up; hold up", "raising one or both arms"),
+    _spec("wave", 1, (0.1, 0.05, 0.05, 0.0), True, "wave; wave hello|goodbye|bye; wave * hand|arm", "waving"),
+    _spec("clap", 1, (0.1, 0.1, 0.05, 0.0), False, "clap; applaud; clap * hand; high five", "clapping"),
+    _spec("point", 1, (0.1, 0.0, 0.05, 0.0), True, "point; point * finger", "pointing"),
+    _spec("gesture", 1, (0.1, 0.05, 0.05, 0.0), True,
+          "gesture; shrug; nod; salute; scratch; drink; eat; talk; beckon; shake * hand|fist|head; flap * arm;"
+          "cross * arm; hug; clasp; rub; fold * arm; wipe; brush; comb; conduct; flex; stir; knock; type;"
+          "tap; adjust; check * watch; answer * phone; hold * phone", "upper-body gesture"),
+    _spec("look", 1, (0.05, 0.0, 0.05, 0.0), False,
+          "look; look around; glance; peer; turn|rotate|move * head|neck; watch; stare", "looking around"),
+    _spec("punch", 1, (0.2, 0.2, 0.1, 0.0), True, "punch; jab; uppercut; box; shadowbox; strike; hit", "punching"),
+    _spec("stretch", 1, (0.1, 0.0, 0.1, 0.0), True,
+          "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
+          "twist * torso|waist|upper body; twist", "stretching"),
+    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock * side; shift * weight; lean", "swaying in place"),
+    # --- Easy: basic locomotion and bending (2–4)
+    _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
+          "bow; bend|lean * forward|over|down; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
+    _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
+          "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground", "picking something up"),
+    _spec("throw", 2, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch", "throwing"),
+    _spec("walk", 2, (0.2, 0.2, 0.3, 0.0), False,
+          f"{_LOCO}; {_LOCO} forward|ahead|straight|across|along|toward|away|around|about;"
+          "take * step; step forward; march in place; walk in place; approach; cross; stomp; hike; proceed;"
+          "advance; leave; exit; enter; continue forward", "walking forward"),
+    _spec("squat", 3, (0.3, 0.2, 0.35, 0.0), False,
+          "squat; squat down; deep knee bend; bend * knee; do * squat; lower * hips", "squatting"),
+    _spec("turn", 3, (0.3, 0.2, 0.35, 0.0), True,
+          "turn; turn around; turn * around; rotate; pivot; about face; face the other way; turn back;"
+          "turn in place; rotate in place", "turning in place"),
+    _spec("sidestep", 3, (0.3, 0.25, 0.4, 0.0), True,
+          f"sidestep; side step; {_LOCO} * sideway|sideways|laterally; shuffle * side; side shuffle;"
+          f"{_LOCO} * side to side; step to the left|right; step left|right; strafe", "walking sideways"),
+    _spec("circle", 4, (0.4, 0.3, 0.4, 0.0), True,
+          f"{_LOCO}|turn * circle|circles|loop|curve|arc; {_LOCO} while turn;{_LOCO} while rotate;"
+          f"{_LOCO} and turn;circle around; circle; {_LOCO} around in a circle; go round; walk round", "walking in a circle / while turning"),
+    # --- Medium (5–7)
+    _spec("walk_backward", 5, (0.45, 0.45, 0.5, 0.0), False,
+          f"{_LOCO}|back * backward|reverse|backwards; back up; step back; {_LOCO} back; retreat; back away;"
+          "walk in reverse; moonwalk backward", "walking backwards"),
+    _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing", "lunging"),
+    _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
+          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly", "jogging"),
+    _spec("balance", 5, (0.35, 0.4, 0.7, 0.0), True,
+          "stand|balance|hold on one|a|single leg|foot; balance; one leg stand; flamingo; raise|lift * knee;"
+          "knee up; lift|raise * leg", "balancing on one leg"),
+    _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
+          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away|in place; charge;"
+          "bolt; flee; scurry; gallop; hurry", "running"),
+    _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
+          "jump; jump up; jump in place; jump up and down; hop; bounce; spring; jumping jack; star jump;"
+          "skip; jump rope; vertical jump; tuck jump", "jumping in place"),
+    _spec("kick", 6, (0.55, 0.6, 0.7, 0.0), True,
+          "kick; swing|fling|throw * leg|foot; high kick; roundhouse; front kick; side kick; karate kick;"
+          "kick * ball; punt", "kicking"),
+    _spec("jump_forward", 7, (0.65, 0.75, 0.75, 0.0), False,
+          "jump|hop|spring|bound * forward|ahead|across|far|distance|onward; long jump; broad jump; leap;"
+          "bound; jump * gap; triple jump; standing jump", "jumping forward"),
+    # --- Hard (8–10)
+    _spec("crouch", 8, (0.6, 0.5, 0.7, 0.0), False,
+          "crouch; duck; hunch down; get low; crouch down; low crouch; squat low", "crouching low"),
+    _spec("kneel", 8, (0.6, 0.45, 0.7, 0.0), True,
+          "kneel; kneel down; on * knee|knees; get down on * knee; genuflect; drop to * knee; propose",
+          "kneeling"),
+    _spec("crawl", 8, (0.7, 0.5, 0.6, 0.0), False,
+          "crawl; creep; on all four|fours; on hand and knee; army crawl; commando crawl; slither;"
+          "drag * self", "crawling"),
+    _spec("sit", 8, (0.55, 0.4, 0.6, 0.0), False,
+          "sit; sit down; sit on * floor|ground; take a seat; squat to sit; cross legged", "sitting on the floor"),
+    _spec("lie_down", 8, (0.6, 0.4, 0.55, 0.0), False,
+          "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl; push up; pushup;"
+          "plank; sit up; situp; get up; stand up; rise up; fall; fall down; trip; collapse; stumble",
+          "low posture / getting up / falling"),
+    _spec("spin", 9, (0.75, 0.7, 0.85, 0.0), True,
+          "spin; twirl; pirouette; whirl; spin around; fast spin; turn quickly|rapidly|fast;"
+          "quickly|rapidly|fast turn; spin in place; rotate quickly|rapidly; turn * several times;"
+          "pirouette * toe", "spinning fast"),
+    _spec("dance", 10, (0.85, 0.75, 0.8, 0.0), False,
+          "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; breakdance; moonwalk; tap dance;"
+          "cha cha; foxtrot; rumba; samba; macarena; shimmy; twerk; jive; swing dance; do * dance; dance move;"
+          "floss; cha cha cha", "dancing"),
+    _spec("cartwheel", 10, (0.9, 0.8, 0.95, 0.0), True,
+          "cartwheel; cart wheel; do * cartwheel; round off; roundoff; handspring; handstand; hand stand",
+          "cartwheel / handstand"),
+    _spec("backflip", 10, (0.95, 0.9, 0.95, 0.0), False,
+          "backflip; back flip; flip; frontflip; front flip; somersault; backward somersault; flip backward;"
+          "back tuck; aerial", "flip / somersault"),
+    _spec("roll", 10, (0.85, 0.7, 0.85, 0.0), True,
+          "roll; forward roll; backward roll; roll over; roll on * ground|floor; tumble; log roll; barrel roll",
+          "rolling on the ground"),
+    # --- Incompatible: external structure (11)
+    _spec("stairs", 11, (0.6, 0.6, 0.7, 1.0), False,
+          "stair; staircase; stairway; stairwell; step|walk|go|run|climb|jog * up|down * step|steps;"
+          "up the step; down the step; up a flight; down a flight; flight of stair; escalator; ladder;"
+          "climb; ascend; descend; step up onto; walk up|down * hill|slope|incline|ramp; hill; slope; incline; ramp",
+          "stairs / climbing / slope"),
+    _spec("platform", 11, (0.55, 0.55, 0.65, 1.0), False,
+          "platform; step onto|on; step on top; onto * box|bench|chair|table|block|ledge|step|platform|stool;"
+          "box jump; ledge; step up; step down from|off; jump onto|off|down from; hop onto|off", "platform"),
+    _spec("obstacle", 11, (0.6, 0.65, 0.65, 1.0), False,
+          "obstacle; hurdle; step|jump|hop|leap|climb|walk * over; over * obstacle|box|hurdle|log|bar|rope|fence;"
+          "duck under; crawl|go|walk * under|beneath; under * table|bar|rope|something; vault; dodge * object",
+          "obstacle"),
+    _spec("beam", 11, (0.5, 0.5, 0.9, 1.0), False,
+          "balance beam; beam; tightrope; tight rope; rope walk; narrow plank; walk on * rail|log|line|curb",
+          "balance beam"),
+    _spec("prop", 11, (0.5, 0.5, 0.5, 1.0), True,
+          "chair; bench; sofa; couch; bed; table; wall; door; doorway; push * cart|door|box|wall|object;"
+          "pull * rope|door|cart|object; carry; lift * box|weight|object|bag; swing on; ride; bike; bicycle;"
+          "skate; skateboard; ski; surf; snowboard; scooter; rope; bar; pole; ball; hold on to; lean on|against;"
+          "drive; row; treadmill; mat; seesaw; trampoline; horse", "external structure / prop"),
+    # --- Infeasible under gravity (12)
+    _spec("swim", 12, (0.8, 0.5, 0.5, 1.0), False,
+          "swim; breaststroke; backstroke; butterfly stroke; front crawl; doggy paddle; dog paddle; freestyle;"
+          "paddle; tread water; underwater; scuba; snorkel; dive; float in * water; swimming stroke",
+          "swimming"),
+    _spec("fly", 12, (0.8, 0.5, 0.5, 1.0), False,
+          "fly; flap * wing|wings; flap * like * bird; like a bird; like an airplane|aeroplane|plane; soar; levitate;"
+          "hover; glide through * air; float * air|midair; take off into * air; superhero flight; airplane",
+          "flying"),
+)}
+
+
+@dataclass(frozen=True)
+class Pattern:
+    tag: str
+    tokens: tuple[str, ...]  # lemma keys; "*" = gap of 0..MAX_GAP tokens
+    source: str
+
+    @property
+    def weight(self) -> int:
+        return sum(t != "*" for t in self.tokens)
+
+
+MAX_GAP = 3
+
+
+def _expand(pattern: str) -> list[tuple[str, ...]]:
+    """``"walk|stroll * backward"`` → all alternatives as lemma-key tuples."""
+    slots: list[list[str]] = []
+    for word in pattern.split():
+        if word == "*":
+            slots.append(["*"])
+            continue
+        alts = []
+        for alt in word.split("|"):
+            keys = normalize(alt)
+            alts.append(" ".join(keys))
+        slots.append(alts)
+    out = []
+    for combo in itertools.product(*slots):
+        toks = tuple(t for part in combo for t in part.split())
+        if toks:
+            out.append(toks)
+    return out
+
+
+@lru_cache(maxsize=1)
+def compiled_patterns() -> tuple[Pattern, ...]:
+    """All patterns of :data:`ACTION_TABLE`, heaviest (most literal tokens) first."""
+    pats = {}
+    for spec in ACTION_TABLE.values():
+        for src in spec.patterns:
+            for toks in _expand(src):
+                pats.setdefault((spec.tag, toks), Pattern(spec.tag, toks, src))
+    return tuple(sorted(pats.values(), key=lambda p: (-p.weight, -len(p.tokens), p.tag, p.tokens)))
+
+
+# ----------------------------------------------------------------------------------------------
+# matching
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ActionHit:
+    """One recognised action in a caption."""
+
+    tag: str  # canonical tag, e.g. "kick"
+    side: str | None  # "left" / "right" for side-specific actions, else None
+    clause: int  # 0-based clause index in the caption (order preserved)
+    start: int  # token span [start, end) in the caption's token list
+    end: int
+    words: str  # the caption words that triggered it
+    negated: bool = False
+
+    @property
+    def qualified(self) -> str:
+        """Tag with its side qualifier: ``kick_left``."""
+        return f"{self.tag}_{self.side}" if self.side else self.tag
+
+    @property
+    def level(self) -> int:
+        return ACTION_TABLE[self.tag].level
+
+
+def _mark_boundaries(keys: list[str]) -> list[bool]:
+    """True where a token is a clause boundary (single words and multi-word boundary phrases)."""
+    flags = [k in BOUNDARY_WORDS for k in keys]
+    for phrase in BOUNDARY_PHRASES:
+        n = len(phrase)
+        for i in range(len(keys) - n + 1):
+            if tuple(keys[i:i + n]) == phrase:
+                for j in range(i, i + n):
+                    flags[j] = True
+    return flags
+
+
+def clause_ids(keys: list[str]) -> list[int]:
+    """Clause index per token (boundary tokens get the index of the clause they open)."""
+    flags = _mark_boundaries(keys)
+    out, cur, prev_boundary = [], 0, True
+    for f in flags:
+        if f and not prev_boundary:
+            cur += 1
+        out.append(cur)
+        prev_boundary = f
+    return out
+
+
+def split_clauses(text: str) -> list[str]:
+    """Caption → clause strings (boundary words removed, order preserved, empty clauses dropped)."""
+    toks = tokenize(text)
+    keys = ["," if t in ",;.!?:&" else lemma(t) for t in toks]
+    flags = _mark_boundaries(keys)
+    ids = clause_ids(keys)
+    clauses: dict[int, list[str]] = {}
+    for tok, f, c in zip(toks, flags, ids, strict=True):
+        if not f:
+            clauses.setdefault(c, []).append(tok)
+    return [" ".join(v) for _, v in sorted(clauses.items())]
+
+
+def _match_at(pat: tuple[str, ...], keys: list[str], bounds: list[bool], i: int) -> int | None:
+    """End index if ``pat`` matches starting at ``i`` (gaps never cross a clause boundary)."""
+
+    def rec(pi: int, ki: int) -> int | None:
+        if pi == len(pat):
+            return ki
+        if pat[pi] == "*":
+            for g in range(MAX_GAP + 1):
+                if ki + g > len(keys) or any(bounds[ki:ki + g]):
+                    break
+                r = rec(pi + 1, ki + g)
+                if r is not None:
+                    return r
+            return None
+        if ki < len(keys) and keys[ki] == pat[pi]:
+            return rec(pi + 1, ki + 1)
+        return None
+
+    return rec(0, i)
+
+
+def _negation_mask(keys: list[str], cids: list[int], bounds: list[bool]) -> list[bool]:
+    """True for tokens inside a negation scope (cue → end of its clause)."""
+    neg = [False] * len(keys)
+    for phrase in NEGATION_PHRASES:
+        n = len(phrase)
+        for i in range(len(keys) - n + 1):
+            if tuple(keys[i:i + n]) == phrase:
+                j = i + n
+                while j < len(keys) and cids[j] == cids[i] and not bounds[j]:
+                    neg[j] = True
+                    j += 1
+    return neg
+
+
+def _side_for(span: tuple[int, int], keys: list[str], cids: list[int], clause: int) -> str | None:
+    best: tuple[int, str] | None = None
+    for j, k in enumerate(keys):
+        if k in SIDE_WORDS and cids[j] == clause:
+            if j + 1 < len(keys) and keys[j + 1] in _NOT_A_SIDE_AFTER:
+                continue
+            d = span[0] - j if j < span[0] else max(0, j - span[1] + 1)
+            if d <= SIDE_WINDOW and (best is None or d < best[0]):
+                best = (d, SIDE_WORDS[k])
+    return best[1] if best else None
+
+
+def find_actions(text: str, include_negated: bool = False) -> list[ActionHit]:
+    """Recognised actions of one caption, in textual order.
+
+    Patterns are matched longest-first without overlap; a hit whose first token lies in a negation
+    scope is marked ``negated`` (and dropped unless ``include_negated``).
+    """
+    toks = tokenize(text)
+    keys = ["," if t in ",;.!?:&" else lemma(t) for t in toks]
+    bounds = _mark_boundaries(keys)
+    cids = clause_ids(keys)
+    neg = _negation_mask(keys, cids, bounds)
+    taken = [False] * len(keys)
+    hits: list[ActionHit] = []
+    first = {}
+    for pat in compiled_patterns():
+        first.setdefault(pat.tokens[0], []).append(pat)
+    for pat in compiled_patterns():
+        for i in range(len(keys)):
+            if keys[i] != pat.tokens[0] or taken[i] or bounds[i]:
+                continue
+            end = _match_at(pat.tokens, keys, bounds, i)
+            if end is None or any(taken[i:end]) or any(bounds[i:end]):
+                continue
+            for j in range(i, end):
+                taken[j] = True
+            spec = ACTION_TABLE[pat.tag]
+            side = _side_for((i, end), keys, cids, cids[i]) if spec.sided else None
+            hits.append(ActionHit(pat.tag, side, cids[i], i, end, " ".join(toks[i:end]), neg[i]))
+    hits.sort(key=lambda h: h.start)
+    return hits if include_negated else [h for h in hits if not h.negated]

@@ -1,0 +1,84 @@
+"""Stage ``label``: captions → ``difficulty.parquet`` (level, group, primary action, ...) + accuracy metrics."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from phygile.core.io import atomic_path
+from phygile.data.motion import read_captions_only
+from phygile.label.backends import make_backend
+from phygile.label.taxonomy import GROUPS, SUBDIMENSIONS, DifficultyLabel, group_of
+
+
+def accuracy(true: Sequence[int], pred: Sequence[int]) -> dict[str, Any]:
+    """Exact and within-±1 accuracy, and a per-group confusion matrix (rows: true, columns: predicted)."""
+    t, p = np.asarray(true), np.asarray(pred)
+    conf = {g: dict.fromkeys(GROUPS, 0) for g in GROUPS}
+    for a, b in zip(t, p, strict=True):
+        conf[group_of(int(a))][group_of(int(b))] += 1
+    n = len(t)
+    return {
+        "n": n,
+        "exact": float(np.mean(t == p)) if n else 0.0,
+        "within_1": float(np.mean(np.abs(t - p) <= 1)) if n else 0.0,
+        "group_exact": float(np.mean([group_of(int(a)) == group_of(int(b)) for a, b in zip(t, p, strict=True)]))
+        if n else 0.0,
+        "group_confusion": conf,
+    }
+
+
+def write_labels(path: Path, labels: Sequence[DifficultyLabel], excluded_levels: Sequence[int]) -> None:
+    rows = [lab.as_row() for lab in labels]
+    table = pa.table({
+        "clip_id": [r["clip_id"] for r in rows],
+        "level": pa.array([r["level"] for r in rows], pa.int8()),
+        "group": [r["group"] for r in rows],
+        "primary_action": [r["primary_action"] for r in rows],
+        "components": pa.array([r["components"] for r in rows], pa.list_(pa.string())),
+        "rationale": [r["rationale"] for r in rows],
+        "backend": [r["backend"] for r in rows],
+        "fallback_reason": pa.array([r["fallback_reason"] for r in rows], pa.string()),
+        "excluded": [r["level"] in set(excluded_levels) for r in rows],
+        **{f"load_{k}": pa.array([float(r["subdimensions"].get(k, 0.0)) for r in rows], pa.float32())
+           for k in SUBDIMENSIONS},
+    })
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_human_set(path: Path) -> list[tuple[str, int]]:
+    with open(path, encoding="utf-8", newline="") as f:
+        return [(row["text"], int(row["level"])) for row in csv.DictReader(f)]
+
+
+def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path) -> dict[str, Any]:
+    """Label every clip; return the metrics (library accuracy vs the synth manifest, human-caption set)."""
+    backend = make_backend(p)
+    items = read_captions_only(motions)
+    labels = backend.label_many(items)
+    write_labels(out, labels, p.get("exclude_levels", [11, 12]))
+    metrics: dict[str, Any] = {"backend": backend.name, "clips": len(labels),
+                               "excluded": sum(lab.level in set(p.get("exclude_levels", [11, 12])) for lab in labels),
+                               "fallbacks": sum(lab.fallback_reason is not None for lab in labels),
+                               "level_counts": {str(k): sum(lab.level == k for lab in labels) for k in range(1, 13)}}
+    if manifest is not None and Path(manifest).exists():
+        truth = {cid: m["level"] for cid, m in json.loads(Path(manifest).read_text()).items()}
+        pairs = [(truth[lab.clip_id], lab.level) for lab in labels if lab.clip_id in truth]
+        metrics["library"] = accuracy([a for a, _ in pairs], [b for _, b in pairs])
+    human = p.get("human_eval")
+    if human and Path(human).exists():
+        rows = read_human_set(Path(human))
+        hl = backend.label_many([(f"human_{i}", [text]) for i, (text, _) in enumerate(rows)])
+        metrics["human"] = accuracy([lv for _, lv in rows], [lab.level for lab in hl])
+    client = getattr(backend, "client", None)
+    if client is not None:
+        metrics["llm_stats"] = client.stats.as_dict()
+    return metrics
