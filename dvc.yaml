@@ -56,6 +56,7 @@ stages:
       - data/raw/synth
       - phygile/label
       - tests/data/human_captions.csv
+      - tests/data/human_captions_holdout.csv
     params:
       - label
     outs:
@@ -76,9 +77,13 @@ stages:
     outs:
       - data/processed/asfo.parquet
       - data/processed/tag_stats.json
-    plots:
       - metrics/tag_frequency.csv:
           cache: false
-          x: tag
-          y: [before, after]
-          template: bar_horizontal
+
+plots:
+  - tag_frequency:
+      template: bar_horizontal
+      x: tag
+      y:
+        metrics/tag_frequency.csv: [before, after]
+      title: ASFO tag frequency before and after oversampling

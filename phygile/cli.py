@@ -72,10 +72,10 @@ def cmd_label(args: argparse.Namespace) -> int:
                         Path(args.out))
     write_json(args.metrics, metrics)
     lib = metrics.get("library", {})
-    hum = metrics.get("human", {})
+    hum = metrics.get("human_holdout", {})
     print(f"label [{metrics['backend']}]: {metrics['clips']} clips, {metrics['excluded']} excluded (levels 11-12), "
           f"library exact {lib.get('exact', float('nan')):.3f} / ±1 {lib.get('within_1', float('nan')):.3f}, "
-          f"human exact {hum.get('exact', float('nan')):.3f}, fallbacks {metrics['fallbacks']}")
+          f"held-out human exact {hum.get('exact', float('nan')):.3f}, fallbacks {metrics['fallbacks']}")
     return 0
 
 

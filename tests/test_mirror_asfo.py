@@ -91,3 +91,18 @@ def test_asfo_formulas():
     assert round_half_up(2.5) == 3 and round_half_up(0.49) == 0
     with pytest.raises(ValueError):
         asfo({"a": []})
+
+
+def test_feature_mirror_matches_motion_mirror(robot, rng):
+    from phygile.features.extract import extract_features
+    from phygile.features.mirror import mirror_features, mirror_map
+
+    clip = random_clip(robot, rng, n=40, yaw_rate=0.8)
+    clip.dof_pos = np.clip(robot.default_dof + 0.3 * np.sin(np.arange(40)[:, None] / 5 + np.arange(29)),
+                           *robot.joint_limits.T)
+    f = extract_features(robot, clip)
+    fm = extract_features(robot, mirror_clip(robot, clip))
+    np.testing.assert_allclose(mirror_features(f), fm, atol=2e-3)
+    np.testing.assert_array_equal(mirror_features(mirror_features(f)), f)
+    perm, _ = mirror_map()
+    assert np.array_equal(np.sort(perm), np.arange(262))

@@ -56,7 +56,13 @@ def _messages(prompt: str, captions: Sequence[Caption | str], **extra: str) -> l
     system, user, _ = load_prompt(prompt)
     listing = "\n".join(f"- {t}" for t in _texts(captions)) or "- (no description)"
     fill = {"captions": listing, **extra}
-    return [{"role": "system", "content": system.format(**fill)}, {"role": "user", "content": user.format(**fill)}]
+
+    def sub(text: str) -> str:  # plain substitution: the prompts contain literal JSON braces
+        for key, value in fill.items():
+            text = text.replace("{" + key + "}", value)
+        return text
+
+    return [{"role": "system", "content": sub(system)}, {"role": "user", "content": sub(user)}]
 
 
 def tag_vocabulary() -> list[str]:

@@ -99,6 +99,10 @@ BOUNDARY_WORDS = frozenset(lemma(w) for w in (
 )) | {","}
 #: Multi-word boundaries collapsed into one boundary token.
 BOUNDARY_PHRASES = (("follow", "by"), ("as", "well", "as"), ("at", "the", "same", "time"))
+#: Boundaries that end a step of a sequence; actions across them are never merged ("A then B").
+STRONG_BOUNDARIES = frozenset(lemma(w) for w in (
+    "then", "after", "before", "afterwards", "next", "finally", "later", "subsequently", "follow",
+)) | {","}
 
 #: Negation cues; their scope runs to the end of the clause.
 NEGATION_PHRASES = tuple(tuple(lemma(w) for w in p.split()) for p in (
@@ -133,7 +137,8 @@ def _spec(tag: str, level: int, loads: tuple[float, float, float, float], sided:
                       description)
 
 
-_LOCO = "walk|stroll|amble|pace|march|stride|step|move|go|wander|saunter|trudge|shuffle|tiptoe|limp|strut|head|travel|stagger"
+_LOCO = "walk|stroll|amble|pace|march|stride|step|go|wander|saunter|trudge|shuffle|tiptoe|limp|strut|travel|stagger"
+_LOCO_M = _LOCO + "|move"
 
 #: tag → spec. Levels follow the taxonomy table (Easy 1–4, Medium 5–7, Hard 8–10, Incompatible 11,
 #: Infeasible 12); patterns are ``;``-separated.
@@ -142,7 +147,10 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("stand", 1, (0.05, 0.0, 0.1, 0.0), False,
           "stand; stand still; stand in place; stand idle; stand there; remain still; stay still; stay in place;"
           "keep still; be still; remain stationary; stay put; idle; do nothing; stand motionless; hold still;"
-          "remain stand; stand around; wait; pause; rest; stop", "standing still"),
+          "remain stand; stand around; wait; pause; stop; freeze; stand upright; stand straight", "standing still"),
+    _spec("stand_up", 1, (0.1, 0.05, 0.15, 0.0), False,
+          "stand up; stand back up; get up; get back up; rise; rise up; return to stand; come back up;"
+          "straighten up", "standing back up"),
     _spec("raise_arm", 1, (0.1, 0.05, 0.05, 0.0), True,
           "raise|lift|put|hold|stretch|throw|extend|bring arm|hand|arms|hands;"
           "raise|lift|put|hold|throw|bring * arm|hand|up|overhead; hand|arm|arms up; arm|arms overhead;"
@@ -156,19 +164,19 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "tap; adjust; check * watch; answer * phone; hold * phone", "upper-body gesture"),
     _spec("look", 1, (0.05, 0.0, 0.05, 0.0), False,
           "look; look around; glance; peer; turn|rotate|move * head|neck; watch; stare", "looking around"),
-    _spec("punch", 1, (0.2, 0.2, 0.1, 0.0), True, "punch; jab; uppercut; box; shadowbox; strike; hit", "punching"),
+    _spec("punch", 1, (0.2, 0.2, 0.1, 0.0), True, "punch; jab; uppercut; shadowbox; spar; strike; hit; throw * punch", "punching"),
     _spec("stretch", 1, (0.1, 0.0, 0.1, 0.0), True,
           "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
-          "twist * torso|waist|upper body; twist", "stretching"),
-    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock * side; shift * weight; lean", "swaying in place"),
+          "twist * torso|waist|upper; twist", "stretching"),
+    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock; shift * weight; lean", "swaying in place"),
     # --- Easy: basic locomotion and bending (2–4)
     _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
-          "bow; bend|lean * forward|over|down; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
+          "bow; bend|lean * forward|over|down|backward|back|sideway; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
     _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
           "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground", "picking something up"),
     _spec("throw", 2, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch", "throwing"),
     _spec("walk", 2, (0.2, 0.2, 0.3, 0.0), False,
-          f"{_LOCO}; {_LOCO} forward|ahead|straight|across|along|toward|away|around|about;"
+          f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away|around|about; {_LOCO_M} in place;"
           "take * step; step forward; march in place; walk in place; approach; cross; stomp; hike; proceed;"
           "advance; leave; exit; enter; continue forward", "walking forward"),
     _spec("squat", 3, (0.3, 0.2, 0.35, 0.0), False,
@@ -177,26 +185,26 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "turn; turn around; turn * around; rotate; pivot; about face; face the other way; turn back;"
           "turn in place; rotate in place", "turning in place"),
     _spec("sidestep", 3, (0.3, 0.25, 0.4, 0.0), True,
-          f"sidestep; side step; {_LOCO} * sideway|sideways|laterally; shuffle * side; side shuffle;"
-          f"{_LOCO} * side to side; step to the left|right; step left|right; strafe", "walking sideways"),
+          f"sidestep; side step; shuffle to the left|right|side; {_LOCO_M} * sideway|sideways|laterally; shuffle * side; side shuffle; sideway;"
+          f"{_LOCO_M} * side to side; side to side; step to the left|right; step left|right; strafe", "walking sideways"),
     _spec("circle", 4, (0.4, 0.3, 0.4, 0.0), True,
-          f"{_LOCO}|turn * circle|circles|loop|curve|arc; {_LOCO} while turn;{_LOCO} while rotate;"
-          f"{_LOCO} and turn;circle around; circle; {_LOCO} around in a circle; go round; walk round", "walking in a circle / while turning"),
+          f"{_LOCO}|move|turn * circle|circles|loop|curve|arc; {_LOCO} while turn;{_LOCO} while rotate;"
+          f"{_LOCO} * while turn; along|in|around * curve|circle|arc|loop; circle around; circle; go round; walk round; {_LOCO} * in a curve", "walking in a circle / while turning"),
     # --- Medium (5–7)
     _spec("walk_backward", 5, (0.45, 0.45, 0.5, 0.0), False,
-          f"{_LOCO}|back * backward|reverse|backwards; back up; step back; {_LOCO} back; retreat; back away;"
+          f"{_LOCO_M}|back * backward|reverse|backwards; back up; step back; backward; retreat; back away; backpedal; back pedal;"
           "walk in reverse; moonwalk backward", "walking backwards"),
     _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing", "lunging"),
     _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
-          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly", "jogging"),
+          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog", "jogging"),
     _spec("balance", 5, (0.35, 0.4, 0.7, 0.0), True,
           "stand|balance|hold on one|a|single leg|foot; balance; one leg stand; flamingo; raise|lift * knee;"
           "knee up; lift|raise * leg", "balancing on one leg"),
     _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
-          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away|in place; charge;"
+          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away; run in place; charge;"
           "bolt; flee; scurry; gallop; hurry", "running"),
     _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
-          "jump; jump up; jump in place; jump up and down; hop; bounce; spring; jumping jack; star jump;"
+          "jump; jump up; jump in place; jump|hop|bounce up and down; jump * backward|sideway|side to side; hop; bounce; spring; jumping jack; star jump;"
           "skip; jump rope; vertical jump; tuck jump", "jumping in place"),
     _spec("kick", 6, (0.55, 0.6, 0.7, 0.0), True,
           "kick; swing|fling|throw * leg|foot; high kick; roundhouse; front kick; side kick; karate kick;"
@@ -206,9 +214,9 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "bound; jump * gap; triple jump; standing jump", "jumping forward"),
     # --- Hard (8–10)
     _spec("crouch", 8, (0.6, 0.5, 0.7, 0.0), False,
-          "crouch; duck; hunch down; get low; crouch down; low crouch; squat low", "crouching low"),
+          "crouch; duck; duck under; hunch down; get low; stay low; crouch down; low crouch; squat low", "crouching low"),
     _spec("kneel", 8, (0.6, 0.45, 0.7, 0.0), True,
-          "kneel; kneel down; on * knee|knees; get down on * knee; genuflect; drop to * knee; propose",
+          "kneel; kneel down; on * knee|knees; get|go down on * knee; genuflect; drop to * knee; propose",
           "kneeling"),
     _spec("crawl", 8, (0.7, 0.5, 0.6, 0.0), False,
           "crawl; creep; on all four|fours; on hand and knee; army crawl; commando crawl; slither;"
@@ -217,11 +225,11 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "sit; sit down; sit on * floor|ground; take a seat; squat to sit; cross legged", "sitting on the floor"),
     _spec("lie_down", 8, (0.6, 0.4, 0.55, 0.0), False,
           "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl; push up; pushup;"
-          "plank; sit up; situp; get up; stand up; rise up; fall; fall down; trip; collapse; stumble",
+          "plank; sit up; situp; get|stand|rise up from|off * floor|ground; fall; fall down; trip; collapse; stumble",
           "low posture / getting up / falling"),
     _spec("spin", 9, (0.75, 0.7, 0.85, 0.0), True,
-          "spin; twirl; pirouette; whirl; spin around; fast spin; turn quickly|rapidly|fast;"
-          "quickly|rapidly|fast turn; spin in place; rotate quickly|rapidly; turn * several times;"
+          "spin; twirl; pirouette; whirl; spin around; fast spin; spin in place; turn * several|multiple|many time;"
+          "turn round and round; turn around and around; spin quickly; twirl around;"
           "pirouette * toe", "spinning fast"),
     _spec("dance", 10, (0.85, 0.75, 0.8, 0.0), False,
           "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; breakdance; moonwalk; tap dance;"
@@ -243,30 +251,34 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "climb; ascend; descend; step up onto; walk up|down * hill|slope|incline|ramp; hill; slope; incline; ramp",
           "stairs / climbing / slope"),
     _spec("platform", 11, (0.55, 0.55, 0.65, 1.0), False,
-          "platform; step onto|on; step on top; onto * box|bench|chair|table|block|ledge|step|platform|stool;"
-          "box jump; ledge; step up; step down from|off; jump onto|off|down from; hop onto|off", "platform"),
+          "platform; step onto; step on top; onto * box|bench|chair|table|block|ledge|step|platform|stool;"
+          "box jump; ledge; step up onto|on; step down from|off; jump onto|off; jump down from; hop onto|off", "platform"),
     _spec("obstacle", 11, (0.6, 0.65, 0.65, 1.0), False,
-          "obstacle; hurdle; step|jump|hop|leap|climb|walk * over; over * obstacle|box|hurdle|log|bar|rope|fence;"
-          "duck under; crawl|go|walk * under|beneath; under * table|bar|rope|something; vault; dodge * object",
+          "obstacle; hurdle; step|jump|hop|leap|climb * over; over * obstacle|box|hurdle|log|bar|rope|fence;"
+          "vault; dodge * object",
           "obstacle"),
     _spec("beam", 11, (0.5, 0.5, 0.9, 1.0), False,
           "balance beam; beam; tightrope; tight rope; rope walk; narrow plank; walk on * rail|log|line|curb",
           "balance beam"),
     _spec("prop", 11, (0.5, 0.5, 0.5, 1.0), True,
-          "chair; bench; sofa; couch; bed; table; wall; door; doorway; push * cart|door|box|wall|object;"
+          "chair; bench; sofa; couch; bed; doorway; push * cart|door|box|wall|object|table;"
           "pull * rope|door|cart|object; carry; lift * box|weight|object|bag; swing on; ride; bike; bicycle;"
-          "skate; skateboard; ski; surf; snowboard; scooter; rope; bar; pole; ball; hold on to; lean on|against;"
-          "drive; row; treadmill; mat; seesaw; trampoline; horse", "external structure / prop"),
+          "skate; skateboard; ski; surf; snowboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar;"
+          "drive; treadmill; seesaw; trampoline; horse; open * door; close * door", "external structure / prop"),
     # --- Infeasible under gravity (12)
     _spec("swim", 12, (0.8, 0.5, 0.5, 1.0), False,
           "swim; breaststroke; backstroke; butterfly stroke; front crawl; doggy paddle; dog paddle; freestyle;"
-          "paddle; tread water; underwater; scuba; snorkel; dive; float in * water; swimming stroke",
+          "paddle; tread water; underwater; scuba; snorkel; dive; float in * water; swimming stroke; freestyle stroke|swim",
           "swimming"),
     _spec("fly", 12, (0.8, 0.5, 0.5, 1.0), False,
-          "fly; flap * wing|wings; flap * like * bird; like a bird; like an airplane|aeroplane|plane; soar; levitate;"
-          "hover; glide through * air; float * air|midair; take off into * air; superhero flight; airplane",
+          "fly; flap * wing|wings; flap * like * bird; like a bird; soar; levitate;"
+          "hover; glide through * air; float * air|midair; take off into * air; superhero flight",
           "flying"),
 )}
+
+
+#: The table as a sequence of specs (each has ``.tag``), for callers that iterate the vocabulary.
+LEXICON: tuple[ActionSpec, ...] = tuple(ACTION_TABLE.values())
 
 
 @dataclass(frozen=True)
@@ -312,6 +324,43 @@ def compiled_patterns() -> tuple[Pattern, ...]:
             for toks in _expand(src):
                 pats.setdefault((spec.tag, toks), Pattern(spec.tag, toks, src))
     return tuple(sorted(pats.values(), key=lambda p: (-p.weight, -len(p.tokens), p.tag, p.tokens)))
+
+
+#: Consecutive actions of one caption not separated by a strong boundary merge into the absorbing
+#: action (one primitive): "walks up the stairs" is stairs, "raises a hand and waves" is wave,
+#: "squats down and stands up" is squat.
+ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
+    "circle": "walk turn sidestep",
+    "walk_backward": "walk",
+    "sidestep": "walk",
+    "lunge": "walk stand_up",
+    "jog": "walk run",
+    "run": "walk",
+    "jump": "walk",
+    "jump_forward": "jump walk run",
+    "kick": "balance raise_arm",
+    "wave": "raise_arm",
+    "clap": "raise_arm",
+    "punch": "raise_arm",
+    "squat": "stand_up bow",
+    "crouch": "squat stand_up bow",
+    "kneel": "walk stand_up crouch bow",
+    "crawl": "kneel crouch walk",
+    "sit": "walk bow",
+    "lie_down": "sit walk",
+    "spin": "turn",
+    "dance": "sidestep wave raise_arm sway clap turn walk jump kick stretch gesture",
+    "cartwheel": "jump turn raise_arm",
+    "backflip": "jump turn roll",
+    "roll": "crouch lie_down",
+    "stairs": "walk run jog balance platform",
+    "platform": "walk jump balance",
+    "obstacle": "walk balance jump jump_forward run platform",
+    "beam": "walk balance",
+    "prop": "walk",
+    "swim": "raise_arm gesture stretch walk",
+    "fly": "gesture raise_arm jump run stretch",
+}.items()}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -367,15 +416,7 @@ def clause_ids(keys: list[str]) -> list[int]:
 
 def split_clauses(text: str) -> list[str]:
     """Caption → clause strings (boundary words removed, order preserved, empty clauses dropped)."""
-    toks = tokenize(text)
-    keys = ["," if t in ",;.!?:&" else lemma(t) for t in toks]
-    flags = _mark_boundaries(keys)
-    ids = clause_ids(keys)
-    clauses: dict[int, list[str]] = {}
-    for tok, f, c in zip(toks, flags, ids, strict=True):
-        if not f:
-            clauses.setdefault(c, []).append(tok)
-    return [" ".join(v) for _, v in sorted(clauses.items())]
+    return [c for _, c in clause_texts(text)]
 
 
 def _match_at(pat: tuple[str, ...], keys: list[str], bounds: list[bool], i: int) -> int | None:
@@ -438,15 +479,15 @@ def find_actions(text: str, include_negated: bool = False) -> list[ActionHit]:
     neg = _negation_mask(keys, cids, bounds)
     taken = [False] * len(keys)
     hits: list[ActionHit] = []
-    first = {}
+    present = set(keys)
     for pat in compiled_patterns():
-        first.setdefault(pat.tokens[0], []).append(pat)
-    for pat in compiled_patterns():
+        if pat.tokens[0] not in present:
+            continue
         for i in range(len(keys)):
             if keys[i] != pat.tokens[0] or taken[i] or bounds[i]:
                 continue
             end = _match_at(pat.tokens, keys, bounds, i)
-            if end is None or any(taken[i:end]) or any(bounds[i:end]):
+            if end is None or any(taken[i:end]):
                 continue
             for j in range(i, end):
                 taken[j] = True
@@ -455,3 +496,67 @@ def find_actions(text: str, include_negated: bool = False) -> list[ActionHit]:
             hits.append(ActionHit(pat.tag, side, cids[i], i, end, " ".join(toks[i:end]), neg[i]))
     hits.sort(key=lambda h: h.start)
     return hits if include_negated else [h for h in hits if not h.negated]
+
+
+def _boundary_strength(keys: list[str], lo: int, hi: int) -> int:
+    """0 none, 1 weak ("and", "while"), 2 strong ("then", ",") between token indices [lo, hi)."""
+    flags = _mark_boundaries(keys)
+    best = 0
+    for j in range(lo, hi):
+        if flags[j]:
+            best = max(best, 2 if keys[j] in STRONG_BOUNDARIES else 1)
+    return best
+
+
+def _absorbs(a: str, b: str) -> bool:
+    return a == b or b in ABSORBS.get(a, frozenset())
+
+
+def _merged(a: ActionHit, b: ActionHit) -> ActionHit | None:
+    """``a`` followed by ``b`` as one primitive, or None when neither absorbs the other."""
+    if a.tag == b.tag:
+        if a.clause != b.clause:
+            return None  # "walks, then walks again" stays two steps
+        keep = a
+    elif _absorbs(b.tag, a.tag):
+        keep = b
+    elif _absorbs(a.tag, b.tag):
+        keep = a
+    else:
+        return None
+    side = (keep.side or a.side or b.side) if ACTION_TABLE[keep.tag].sided else None
+    return ActionHit(keep.tag, side, a.clause, a.start, b.end, f"{a.words} … {b.words}")
+
+
+def merge_hits(text: str, hits: list[ActionHit]) -> list[ActionHit]:
+    """Primitives of one caption: consecutive hits not split by a strong boundary merge when one
+    absorbs the other (:data:`ABSORBS`, or the same tag in one clause); the absorbing hit survives
+    (cascading: "lifts the legs high to step over an obstacle" is one obstacle primitive)."""
+    keys = normalize(text)
+    out: list[ActionHit] = []
+    for h in hits:
+        out.append(h)
+        while len(out) >= 2 and _boundary_strength(keys, out[-2].end, out[-1].start) < 2:
+            m = _merged(out[-2], out[-1])
+            if m is None:
+                break
+            out[-2:] = [m]
+    return out
+
+
+def caption_primitives(text: str) -> list[ActionHit]:
+    """:func:`find_actions` followed by :func:`merge_hits`: the caption's ordered primitive actions."""
+    return merge_hits(text, find_actions(text))
+
+
+def clause_texts(text: str) -> list[tuple[int, str]]:
+    """(clause index as in :attr:`ActionHit.clause`, clause text without boundary words)."""
+    toks = tokenize(text)
+    keys = ["," if t in ",;.!?:&" else lemma(t) for t in toks]
+    flags = _mark_boundaries(keys)
+    ids = clause_ids(keys)
+    clauses: dict[int, list[str]] = {}
+    for tok, f, c in zip(toks, flags, ids, strict=True):
+        if not f:
+            clauses.setdefault(c, []).append(tok)
+    return [(c, " ".join(v)) for c, v in sorted(clauses.items())]

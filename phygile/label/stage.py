@@ -73,11 +73,10 @@ def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path
         truth = {cid: m["level"] for cid, m in json.loads(Path(manifest).read_text()).items()}
         pairs = [(truth[lab.clip_id], lab.level) for lab in labels if lab.clip_id in truth]
         metrics["library"] = accuracy([a for a, _ in pairs], [b for _, b in pairs])
-    human = p.get("human_eval")
-    if human and Path(human).exists():
-        rows = read_human_set(Path(human))
-        hl = backend.label_many([(f"human_{i}", [text]) for i, (text, _) in enumerate(rows)])
-        metrics["human"] = accuracy([lv for _, lv in rows], [lab.level for lab in hl])
+    for name, path in (p.get("human_eval") or {}).items():
+        rows = read_human_set(Path(path))
+        hl = backend.label_many([(f"{name}_{i}", [text]) for i, (text, _) in enumerate(rows)])
+        metrics[name] = accuracy([lv for _, lv in rows], [lab.level for lab in hl])
     client = getattr(backend, "client", None)
     if client is not None:
         metrics["llm_stats"] = client.stats.as_dict()

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from phygile.data.synth import upper
-from phygile.data.synth.gait import Gait, envelope, jump, min_jerk, run, walk
+from phygile.data.synth.gait import SWING_LIFT, Gait, envelope, jump, lift_profile, min_jerk, run, walk
 from phygile.data.synth.ik import ankle_height
 from phygile.data.synth.plan import Plan, Style, concat, neutral_plan
 
@@ -48,7 +48,7 @@ def composite_level(levels: list[int]) -> int:
     return min(top + (1 if len(levels) >= 3 else 0), group_top(top))
 
 
-def walk_gait(rng: np.random.Generator, speed: float, swing_h: float = 0.07) -> Gait:
+def walk_gait(rng: np.random.Generator, speed: float, swing_h: float = 0.08) -> Gait:
     """Cadence rises with speed so a stance foot stays within ~0.25 m of its hip (G1 leg reach)."""
     period = float(np.clip(0.40 / max(speed, 1e-3), 0.42, 0.6) * rng.uniform(0.95, 1.05))
     return Gait(period, float(rng.uniform(0.58, 0.64)), swing_h, int(rng.integers(2)))
@@ -114,7 +114,7 @@ def b_bow(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[
 
 def b_walk(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     v = float(rng.uniform(0.3, 1.0))
-    p = walk(st, fps, sec, "walk", walk_gait(rng, v, float(rng.uniform(0.05, 0.09))), v_fwd=v)
+    p = walk(st, fps, sec, "walk", walk_gait(rng, v, float(rng.uniform(0.075, 0.1))), v_fwd=v)
     upper.arm_swing(p, 0.15 + 0.25 * v)
     return p, {"speed": _speed_word(v, 0.3, 1.0), "mps": v}
 
@@ -144,7 +144,7 @@ def _lower(p: Plan, st: Style, drop: np.ndarray) -> None:
 
 def b_turn(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     ang = float(rng.choice([np.pi / 2, np.pi, 3 * np.pi / 4])) * float(rng.choice([-1, 1]))
-    g = Gait(float(rng.uniform(0.45, 0.55)), 0.6, 0.05, int(0 if ang > 0 else 1))
+    g = Gait(float(rng.uniform(0.45, 0.55)), 0.6, 0.075, 0 if ang > 0 else 1)
     move = max(0.8, sec - 0.3 - (2 * g.period + g.swing + 0.25))
     p = walk(st, fps, sec, "turn", g, yaw_rate=ang / (move - 0.5 * min(0.6, 0.4 * move)))
     return p, {"side": "left" if ang > 0 else "right", "degrees": round(abs(np.degrees(ang)))}
@@ -153,7 +153,7 @@ def b_turn(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple
 def b_sideways(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     d = int(rng.integers(2))
     v = float(rng.uniform(0.12, 0.28))
-    g = Gait(float(rng.uniform(0.45, 0.55)), 0.62, 0.05, d)
+    g = Gait(float(rng.uniform(0.45, 0.55)), 0.62, 0.075, d)
     p = walk(st, fps, sec, "walk_sideways", g, v_lat=v if d == 0 else -v)
     return p, {"side": SIDES[d]}
 
@@ -170,7 +170,7 @@ def b_circle(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tup
 # ---- levels 5–7: locomotion + dynamic --------------------------------------------------------------
 def b_backward(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     v = float(rng.uniform(0.3, 0.6))
-    p = walk(st, fps, sec, "walk_backward", walk_gait(rng, v, 0.06), v_fwd=-v)
+    p = walk(st, fps, sec, "walk_backward", walk_gait(rng, v, 0.08), v_fwd=-v)
     upper.arm_swing(p, 0.15)
     return p, {"speed": _speed_word(v, 0.3, 0.6)}
 
@@ -180,8 +180,8 @@ def b_lunge(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tupl
     p = neutral_plan(st, fps, sec, "lunge")
     length = float(rng.uniform(0.35, 0.45))
     t_out, t_back = 0.3, sec - 1.0
-    move_foot(p, side, t_out, t_out + 0.6, np.array([length, p.foot_pos[0, side, 1]]), 0.06)
-    move_foot(p, side, t_back, t_back + 0.6, p.foot_pos[0, side, :2].copy(), 0.06)
+    move_foot(p, side, t_out, t_out + 0.6, np.array([length, p.foot_pos[0, side, 1]]), 0.08)
+    move_foot(p, side, t_back, t_back + 0.6, p.foot_pos[0, side, :2].copy(), 0.08)
     shift = envelope(p.t, t_out + 0.2, t_back + 0.4, 0.45)
     p.pelvis_pos[:, 0] += 0.5 * length * shift
     p.pelvis_pos[:, 2] -= (st.stand_z - 0.695) * envelope(p.t, t_out + 0.5, t_back + 0.1, 0.4)
@@ -193,15 +193,16 @@ def move_foot(p: Plan, side: int, t0: float, t1: float, xy: np.ndarray, height: 
               pitch: float = 0.0, z: float | None = None) -> None:
     """Swing one foot to ``xy`` (and final pitch / ankle height) between t0 and t1 with a min-jerk arc."""
     t = p.t
-    i0 = min(int(round(t0 * p.fps)), p.num_frames - 1)
+    i0 = min(round(t0 * p.fps), p.num_frames - 1)
     start = p.foot_pos[i0, side].copy()
     p0 = float(p.foot_pitch[i0, side])
     z1 = float(ankle_height(pitch)) if z is None else z
     sel = (t > t0) & (t < t1)
     s = (t[sel] - t0) / (t1 - t0)
     b = min_jerk(s)
-    p.foot_pos[sel, side, :2] = start[:2] * (1 - b[:, None]) + xy * b[:, None]
-    p.foot_pos[sel, side, 2] = start[2] * (1 - b) + z1 * b + height * 64 * s**3 * (1 - s) ** 3
+    bh = min_jerk((s - SWING_LIFT) / (1 - 2 * SWING_LIFT)) if height > 0 else b
+    p.foot_pos[sel, side, :2] = start[:2] * (1 - bh[:, None]) + xy * bh[:, None]
+    p.foot_pos[sel, side, 2] = start[2] * (1 - b) + z1 * b + height * lift_profile(s)
     p.foot_pitch[sel, side] = p0 * (1 - b) + pitch * b
     p.contact[sel, side] = False
     after = t >= t1
@@ -229,7 +230,7 @@ def b_run(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[
 def b_jump(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     n = int(rng.integers(1, 4))
     p = jump(st, fps, sec, "jump", float(rng.uniform(0.05, 0.14)), 0.0, n, float(rng.uniform(0.08, 0.12)))
-    return p, {"count": int(p.flight.astype(int).diff().clip(0).sum()) if hasattr(p.flight, "diff") else n}
+    return p, {"count": int(np.sum(np.diff(p.flight.astype(int)) > 0))}
 
 
 def b_kick(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
@@ -276,8 +277,8 @@ def b_kneel(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tupl
     back = float(rng.uniform(0.3, 0.38))
     t0, t1 = 0.3, sec - 1.1
     home = p.foot_pos[0, side, :2].copy()
-    move_foot(p, side, t0, t0 + 0.6, home - [back, 0.0], 0.05, pitch=0.9)
-    move_foot(p, side, t1, t1 + 0.7, home, 0.05, pitch=0.0)
+    move_foot(p, side, t0, t0 + 0.6, home - [back, 0.0], 0.08, pitch=0.9)
+    move_foot(p, side, t1, t1 + 0.7, home, 0.08, pitch=0.0)
     down = envelope(p.t, t0 + 0.5, t1 + 0.3, 0.6)
     p.pelvis_pos[:, 0] -= 0.45 * back * down
     p.pelvis_pos[:, 2] -= (st.stand_z - 0.56) * down
@@ -288,7 +289,7 @@ def b_kneel(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tupl
 def b_spin(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     turns = float(rng.choice([1.0, 1.5, 2.0]))
     d = float(rng.choice([-1, 1]))
-    g = Gait(float(rng.uniform(0.28, 0.32)), 0.56, 0.05, 0 if d > 0 else 1)
+    g = Gait(float(rng.uniform(0.28, 0.32)), 0.56, 0.075, 0 if d > 0 else 1)
     move = max(0.8, sec - 0.3 - (2 * g.period + g.swing + 0.25))
     p = walk(st, fps, sec, "spin", g, yaw_rate=d * 2 * np.pi * turns / (move - 0.5 * min(0.6, 0.4 * move)))
     upper.tuck_arms(p, envelope(p.t, 0.1, sec - 0.1, 0.4))
@@ -308,9 +309,9 @@ def b_dance(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tupl
         kind = ("side", "squat", "turn")[(k + int(rng.integers(3))) % 3]
         if kind == "side":
             d = 1.0 if k % 2 == 0 else -1.0
-            parts.append(walk(st, fps, seg, "dance", Gait(period, 0.6, 0.05, 0 if d > 0 else 1), v_lat=0.25 * d))
+            parts.append(walk(st, fps, seg, "dance", Gait(period, 0.6, 0.075, 0 if d > 0 else 1), v_lat=0.25 * d))
         elif kind == "turn":
-            parts.append(walk(st, fps, seg, "dance", Gait(period, 0.58, 0.05), yaw_rate=float(rng.choice([-3, 3]))))
+            parts.append(walk(st, fps, seg, "dance", Gait(period, 0.58, 0.075), yaw_rate=float(rng.choice([-3, 3]))))
         else:
             sq = neutral_plan(st, fps, seg, "dance")
             bounce = 0.5 * (1 - np.cos(2 * np.pi * sq.t / (2 * period))) * envelope(sq.t, 0.1, seg - 0.1, 0.3)
@@ -342,9 +343,9 @@ def b_stairs(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tup
 
 def b_step_over(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     v = float(rng.uniform(0.3, 0.5))
-    g = walk_gait(rng, v, 0.06)
+    g = walk_gait(rng, v, 0.08)
     n = int(np.ceil(sec / g.period)) + 4
-    hi = [0.06] * n
+    hi = [0.08] * n
     hi[max(1, n // 3)] = 0.2
     hi[max(1, n // 3) + 1] = 0.2
     p = walk(st, fps, sec, "step_over", g, v_fwd=v, heights=hi)

@@ -8,6 +8,7 @@ velocity, with C1-continuous Hermite pieces through crouch / push / absorb.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,8 @@ G = 9.81
 MIN_WALK_Z = 0.69
 #: Peak toe-down foot pitch mid-swing (keeps the ankle inside its dorsiflexion limit).
 SWING_PITCH = 0.35
+#: Fraction of the swing spent lifting (and lowering) the foot before it travels horizontally.
+SWING_LIFT = 0.25
 
 
 def min_jerk(s: np.ndarray | float) -> np.ndarray:
@@ -33,6 +36,11 @@ def bump(s: np.ndarray | float) -> np.ndarray:
     """Smooth 0→1→0 bump on [0, 1] (64 s³(1−s)³, C2 at the ends)."""
     s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
     return 64.0 * s**3 * (1 - s) ** 3
+
+
+def lift_profile(s: np.ndarray | float) -> np.ndarray:
+    """Swing-foot height profile: min-jerk rise over the first ``SWING_LIFT`` of the swing, flat, fall."""
+    return min_jerk(np.asarray(s) / SWING_LIFT) * min_jerk((1 - np.asarray(s)) / SWING_LIFT)
 
 
 def envelope(t: np.ndarray, t0: float, t1: float, ramp: float) -> np.ndarray:
@@ -64,7 +72,7 @@ def schedule(t0: float, n_steps: int, period: float, swing: float | list[float],
 
 def flight_intervals(steps: list[Step]) -> list[tuple[float, float]]:
     """Times when both feet are in swing: from the next liftoff to the current touchdown."""
-    return [(b.lift, a.land) for a, b in zip(steps, steps[1:], strict=False) if b.lift < a.land]
+    return [(b.lift, a.land) for a, b in itertools.pairwise(steps) if b.lift < a.land]
 
 
 def place_feet(plan: Plan, steps: list[Step], style: Style, swing_h: float | list[float],
@@ -78,20 +86,21 @@ def place_feet(plan: Plan, steps: list[Step], style: Style, swing_h: float | lis
     cur_yaw = [float(plan.foot_yaw[0, i]) for i in range(2)]
     for k, st in enumerate(steps):
         tm = min(st.land + 0.5 * stance_time, tmax)
-        j = int(round(tm * plan.fps))
+        j = round(tm * plan.fps)
         yaw = float(path_yaw[j])
         lat = (style.half_width if st.side == 0 else -style.half_width)
         tgt = np.array([path_xy[j, 0] - np.sin(yaw) * lat, path_xy[j, 1] + np.cos(yaw) * lat, z0])
         sel = (t > st.lift) & (t < st.land)
         s = (t[sel] - st.lift) / (st.land - st.lift)
-        b = min_jerk(s)[:, None]
+        b = min_jerk((s - SWING_LIFT) / (1 - 2 * SWING_LIFT))[:, None]  # horizontal once the foot is up
         world = cur[st.side][:2] * (1 - b) + tgt[:2] * b
-        i0, i1 = int(round(st.lift * plan.fps)), min(int(round(st.land * plan.fps)), len(t) - 1)
+        i0 = min(round(st.lift * plan.fps), len(t) - 1)
+        i1 = min(round(st.land * plan.fps), len(t) - 1)
         rel0, rel1 = cur[st.side][:2] - path_xy[i0], tgt[:2] - path_xy[i1]
         body = path_xy[sel] + rel0 * (1 - b) + rel1 * b
-        w = (min_jerk(s / 0.3) * min_jerk((1 - s) / 0.3))[:, None]
+        w = (min_jerk(s / 0.4) * min_jerk((1 - s) / 0.4))[:, None]
         plan.foot_pos[sel, st.side, :2] = (1 - w) * world + w * body
-        plan.foot_pos[sel, st.side, 2] = z0 + float(heights[k]) * bump(s)
+        plan.foot_pos[sel, st.side, 2] = z0 + float(heights[k]) * lift_profile(s)
         plan.foot_pitch[sel, st.side] = SWING_PITCH * bump(s)
         plan.foot_yaw[sel, st.side] = cur_yaw[st.side] * (1 - b[:, 0]) + yaw * b[:, 0]
         plan.contact[sel, st.side] = False

@@ -38,8 +38,8 @@ def safe_limits(robot: G1, margin: float = 0.02) -> np.ndarray:
 class LegIK:
     """Per-frame damped-least-squares IK for both legs (joints 0..11 in Unitree order)."""
 
-    def __init__(self, robot: G1, margin: float = 0.02, damping: float = 1e-4, iters: int = 30,
-                 tol: float = 1e-7) -> None:
+    def __init__(self, robot: G1, margin: float = 0.02, damping: float = 1e-4, iters: int = 20,
+                 tol: float = 1e-6) -> None:
         self.robot = robot
         self.model = robot.model
         self.data = mujoco.MjData(self.model)
@@ -50,8 +50,10 @@ class LegIK:
         self.iters = iters
         self.tol = tol
         self.guess = np.clip(np.array([-0.3, 0.0, 0.0, 0.6, -0.3, 0.0] * 2), self.lim[:, 0], self.lim[:, 1])
-        self.retry_tol = 1e-4
+        self.retry_tol = 1e-2
         self.max_step = 0.25
+        self._e = np.empty(6)
+        self._jac = np.empty((6, 6))
         self._jp = np.zeros((3, self.model.nv))
         self._jr = np.zeros((3, self.model.nv))
 
@@ -68,14 +70,16 @@ class LegIK:
         q = np.clip(np.asarray(q0, dtype=np.float64).copy(), self.lim[:, 0], self.lim[:, 1])
         d = self.data
         d.qpos[:] = 0.0
+        prev = q.copy()
         for i in range(t):
             d.qpos[0:3] = root_pos[i]
             d.qpos[3:7] = root_quat[i]
+            start = np.clip(2 * q - prev, self.lim[:, 0], self.lim[:, 1])  # constant-velocity warm start
             prev = q.copy()
-            q, res[i] = self._solve_frame(q, foot_pos[i], rmat[i])
+            q, res[i] = self._solve_frame(start, foot_pos[i], rmat[i])
             if res[i] > self.retry_tol:  # lost the branch: restart from the previous frame / the guess
                 for start in (prev, self.guess):
-                    q2, r2 = self._solve_frame(start.copy(), foot_pos[i], rmat[i], iters=4 * self.iters)
+                    q2, r2 = self._solve_frame(start.copy(), foot_pos[i], rmat[i], iters=2 * self.iters)
                     if r2 < res[i]:
                         q, res[i] = q2, r2
             out[i] = q
@@ -90,20 +94,24 @@ class LegIK:
             d.qpos[7:19] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            errs = []
+            err_norm = 0.0
             for leg, (b, dofs) in enumerate(zip(self.bodies, self.dofs, strict=True)):
-                e = np.empty(6)
+                e = self._e
                 e[:3] = tpos[leg] - d.xpos[b]
                 r = tmat[leg] @ d.xmat[b].reshape(3, 3).T
-                e[3:] = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-                errs.append(e)
+                e[3], e[4], e[5] = 0.5 * (r[2, 1] - r[1, 2]), 0.5 * (r[0, 2] - r[2, 0]), 0.5 * (r[1, 0] - r[0, 1])
+                en = float(np.sqrt(e @ e))
+                err_norm = max(err_norm, en)
+                if en < self.tol:
+                    continue
                 mujoco.mj_jacBody(m, d, self._jp, self._jr, b)
-                jac = np.vstack([self._jp[:, dofs], self._jr[:, dofs]])
+                jac = self._jac
+                jac[:3] = self._jp[:, dofs]
+                jac[3:] = self._jr[:, dofs]
                 dq = jac.T @ np.linalg.solve(jac @ jac.T + lam, e)
                 scale = min(1.0, self.max_step / (np.abs(dq).max() + 1e-12))
                 q[6 * leg: 6 * leg + 6] += scale * dq
             np.clip(q, self.lim[:, 0], self.lim[:, 1], out=q)
-            err_norm = float(max(np.linalg.norm(errs[0]), np.linalg.norm(errs[1])))
             if err_norm < self.tol:
                 break
         return q, err_norm

@@ -77,7 +77,7 @@ class Plan:
 
 
 def num_frames(fps: float, seconds: float) -> int:
-    return int(round(seconds * fps)) + 1
+    return round(seconds * fps) + 1
 
 
 def neutral_plan(style: Style, fps: float, seconds: float, family: str) -> Plan:

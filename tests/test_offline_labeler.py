@@ -1,0 +1,125 @@
+"""Offline difficulty labeler: lemmatizer, clause splitting, sides, negation, composition, accuracy."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from phygile.data.motion import Caption
+from phygile.label.lexicon import ACTION_TABLE, caption_primitives, find_actions, lemma, split_clauses
+from phygile.label.offline import OfflineLabeler
+from phygile.label.taxonomy import SUBDIMENSIONS, compose_level
+
+DATA = Path(__file__).parent / "data" / "human_captions.csv"
+
+
+@pytest.fixture(scope="module")
+def labeler() -> OfflineLabeler:
+    return OfflineLabeler()
+
+
+@pytest.mark.parametrize("forms", [
+    ("walk", "walks", "walking", "walked"), ("run", "ran", "running", "runs"), ("dance", "dancing", "danced"),
+    ("hop", "hops", "hopping", "hopped"), ("squat", "squatting", "squats"), ("kneel", "knelt", "kneeling"),
+    ("spin", "spun", "spinning"), ("fly", "flies", "flew", "flying"), ("swim", "swam", "swimming"),
+    ("pirouette", "pirouettes", "pirouetting"), ("lunge", "lunges", "lunging"), ("backward", "backwards"),
+])
+def test_lemmatizer_unifies_inflections(forms: tuple[str, ...]) -> None:
+    assert len({lemma(f) for f in forms}) == 1
+
+
+def test_clause_split_preserves_order() -> None:
+    text = "A man walks forward, then turns around and jumps; after that he waves before sitting"
+    assert split_clauses(text) == ["a man walks forward", "turns around", "jumps", "that he waves", "sitting"]
+    assert [h.tag for h in find_actions(text)] == ["walk", "turn", "jump", "wave", "sit"]
+
+
+def test_side_detection() -> None:
+    assert [h.qualified for h in find_actions("kicks with the left foot then waves the right hand")] == [
+        "kick_left", "wave_right"]
+    assert find_actions("walks to the left")[0].qualified == "walk"  # walk is not side-specific
+    assert find_actions("swings their left leg up high as if kicking a ball")[0].qualified == "kick_left"
+
+
+def test_negation() -> None:
+    assert [h.tag for h in find_actions("walks forward without jumping")] == ["walk"]
+    assert [h.tag for h in find_actions("instead of running, the man walks")] == ["walk"]
+    assert [h.tag for h in find_actions("does not jump, and then runs")] == ["run"]
+    neg = find_actions("walks without jumping", include_negated=True)
+    assert [(h.tag, h.negated) for h in neg] == [("walk", False), ("jump", True)]
+
+
+def test_absorption_merges_sub_actions() -> None:
+    assert [h.tag for h in caption_primitives("walks up the stairs")] == ["stairs"]
+    assert [h.tag for h in caption_primitives("raises a hand and waves")] == ["wave"]
+    assert [h.tag for h in caption_primitives("squats down and stands up, then jumps")] == ["squat", "jump"]
+    assert [h.tag for h in caption_primitives("walks, then walks again")] == ["walk", "walk"]
+
+
+def test_table_is_consistent() -> None:
+    for spec in ACTION_TABLE.values():
+        assert 1 <= spec.level <= 12 and len(spec.loads) == 4 and spec.patterns
+        assert all(0.0 <= x <= 1.0 for x in spec.loads)
+
+
+def test_composition_rule(labeler: OfflineLabeler) -> None:
+    assert labeler.label("a", ["a person walks forward"]).level == 2
+    two = labeler.label("b", ["a person jumps then walks forward"])
+    assert (two.level, two.primary_action) == (6, "jump")
+    three = labeler.label("c", ["someone waves, then walks, then turns left"] * 3)
+    assert (three.level, three.primary_action) == (compose_level(3, 3), "turn") == (4, "turn")
+    capped = labeler.label("d", ["a person jumps forward then runs then kicks"])
+    assert capped.level == 7  # Medium top
+    assert labeler.label("e", ["walks up the stairs, then waves, then jumps"]).level == 11
+
+
+def test_modifiers(labeler: OfflineLabeler) -> None:
+    assert labeler.label("a", ["a man walks quickly forward"]).level == 2
+    assert labeler.label("b", ["a person jogs slowly"]).level == 5
+    assert labeler.label("c", ["walks while turning to the left"]).primary_action == "circle"
+
+
+def test_clip_level_voting(labeler: OfflineLabeler) -> None:
+    caps = [Caption("a person dances"), Caption("someone moves rhythmically"), "a man walks forward"]
+    lbl = labeler.label("clip", caps)
+    assert (lbl.level, lbl.primary_action, lbl.backend) == (10, "dance", "offline")
+    assert set(lbl.subdimensions) == set(SUBDIMENSIONS)
+    assert lbl.subdimensions["balance"] == ACTION_TABLE["dance"].loads[2]
+    assert "dance" in lbl.rationale
+
+
+def test_segments_define_primitive_count(labeler: OfflineLabeler) -> None:
+    caps = [Caption("a man raises his left hand and waves then walks forward"),
+            Caption("a man waves then walks"), Caption("a man waves, then walks forward"),
+            Caption("a man waves his left hand", 0.0, 1.5), Caption("a man walks forward", 1.5, 3.0)]
+    lbl = labeler.label("c", caps)
+    assert (lbl.level, lbl.components) == (2, ["wave", "walk"])
+
+
+def test_no_action_defaults_to_stand(labeler: OfflineLabeler) -> None:
+    lbl = labeler.label("x", ["a person", ""])
+    assert (lbl.level, lbl.primary_action) == (1, "stand")
+    assert "no recognised action" in lbl.rationale
+
+
+def test_tags_and_determinism(labeler: OfflineLabeler) -> None:
+    caps = ["a person kicks with the right leg then waves", "someone kicks with right foot and waves left hand"]
+    assert labeler.tags(caps) == ["kick_right", "wave", "wave_left"]
+    assert labeler.label("k", caps) == OfflineLabeler().label("k", caps)
+
+
+def test_nn_fallback_catches_lexicon_misses(labeler: OfflineLabeler) -> None:
+    assert find_actions("a person flails both arms wildly above their head") == []
+    lbl = labeler.label("n", ["a person flails both arms wildly above their head"])
+    assert lbl.primary_action == "raise_arm" and "nn:" in lbl.rationale
+    assert labeler.label("m", ["the man seems happy today"]).rationale.startswith("no recognised action")
+
+
+def test_human_caption_accuracy(labeler: OfflineLabeler) -> None:
+    rows = list(csv.DictReader(DATA.open()))
+    assert len(rows) >= 40
+    got = [labeler.label(f"h{i}", [r["text"]]) for i, r in enumerate(rows)]
+    exact = sum(g.level == int(r["level"]) for g, r in zip(got, rows, strict=True)) / len(rows)
+    within = sum(abs(g.level - int(r["level"])) <= 1 for g, r in zip(got, rows, strict=True)) / len(rows)
+    primary = sum(g.primary_action == r["primary_action"] for g, r in zip(got, rows, strict=True)) / len(rows)
+    assert exact >= 0.75 and within >= 0.9 and primary >= 0.75, (exact, within, primary)

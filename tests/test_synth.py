@@ -1,0 +1,135 @@
+import numpy as np
+import pytest
+
+from phygile.core.io import read_json
+from phygile.data.synth import FAMILIES, SynthConfig, composite_level, generate_clip, read_csv_clip, synthesize
+from phygile.data.synth.captions import parse_line
+from phygile.data.synth.ik import safe_limits
+from phygile.robot.floor import SOLE_POINT
+from phygile.robot.kinematics import forward_kinematics
+
+G = 9.81
+
+
+def _clip(robot, family, seed=0, seconds=4.0):
+    return generate_clip(family, np.random.default_rng(seed), robot, 50.0, seconds, "t")
+
+
+def test_config_rejects_unknown_keys():
+    assert SynthConfig.from_params({"num_clips": 3}).num_clips == 3
+    with pytest.raises(KeyError):
+        SynthConfig.from_params({"bogus": 1})
+
+
+def test_composite_rule():
+    assert composite_level([2, 1]) == 2
+    assert composite_level([2, 3, 1]) == 4
+    assert composite_level([4, 4, 4]) == 4
+    assert composite_level([6, 2, 1]) == 7
+    assert composite_level([7, 1, 1]) == 7
+    assert composite_level([9, 2, 2]) == 10
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory, robot):
+    out = tmp_path_factory.mktemp("synth") / "lib"
+    fams = [*sorted(FAMILIES), ["walk", "wave"], ["squat", "clap", "turn"]]
+    cfg = SynthConfig(num_clips=len(fams), min_seconds=2.5, max_seconds=3.5, seed=7, captions_per_clip=2)
+    metrics = synthesize(cfg, robot, out, families=fams)
+    return cfg, out, metrics, fams
+
+
+def test_library_files_and_manifest(library, robot):
+    cfg, out, metrics, _ = library
+    manifest = read_json(out / "manifest.json")
+    assert sorted(manifest) == [f"synth_{i:05d}" for i in range(cfg.num_clips)]
+    assert {m["family"] for m in manifest.values()} >= set(FAMILIES)
+    lim = safe_limits(robot, 0.0)
+    for cid, m in manifest.items():
+        if m["family"] != "composite":
+            assert m["level"] == FAMILIES[m["family"]].level
+        arr = read_csv_clip(out / "motions" / f"{cid}.csv")
+        assert arr.shape[1] == 36 and arr.shape[0] == round(m["seconds"] * m["fps"]) + 1
+        assert np.allclose(np.linalg.norm(arr[:, 3:7], axis=1), 1.0, atol=1e-6)
+        assert np.all(arr[:, 7:] >= lim[:, 0] - 1e-7) and np.all(arr[:, 7:] <= lim[:, 1] + 1e-7)
+        assert abs(arr[0, 2] - 0.755) < 0.02  # standing start
+        lines = (out / "texts" / f"{cid}.txt").read_text().splitlines()
+        assert len(lines) >= cfg.captions_per_clip
+        for line in lines:
+            text, toks, start, end = parse_line(line)
+            assert text and toks and all(p.isupper() for _, p in toks) and 0 <= start <= end
+    comp = [m for m in manifest.values() if m["family"] == "composite"]
+    assert {len(m["segments"]) for m in comp} == {2, 3}
+    assert any(m["level"] == 4 for m in comp)
+    assert metrics["num_clips"] == cfg.num_clips
+    assert metrics["penetration_mm"] < 1.0 and metrics["skating_ratio"] < 0.02
+    assert metrics["floating_stance_mm"] < 1.0
+
+
+def test_deterministic(library, robot, tmp_path):
+    cfg, out, _, fams = library
+    out2 = tmp_path / "lib2"
+    synthesize(cfg, robot, out2, families=fams)
+    for f in sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file()):
+        assert (out / f).read_bytes() == (out2 / f).read_bytes(), f
+
+
+def test_csv_quat_is_xyzw(robot):
+    clip, _ = _clip(robot, "turn")
+    from phygile.data.synth.library import clip_csv
+
+    rows = np.array([[float(v) for v in r.split(",")] for r in clip_csv(clip).splitlines()])
+    assert np.allclose(rows[:, 3:7], np.concatenate([clip.root_quat[:, 1:], clip.root_quat[:, :1]], 1), atol=1e-7)
+
+
+def test_stance_feet_locked(robot):
+    clip, meta = _clip(robot, "walk", seed=3, seconds=5.0)
+    kin = forward_kinematics(robot, clip.qpos)
+    contact = meta["contact"]
+    assert (~contact).any(), "the walk must have swing phases"
+    for side, name in enumerate(("left_ankle_roll_link", "right_ankle_roll_link")):
+        b = robot.body_id(name)
+        pos = kin.xpos[:, b]
+        sole_z = pos[:, 2] + kin.xmat[:, b, 2, :] @ np.array([0.0, 0.0, -0.035])
+        c = contact[:, side]
+        assert np.all(np.abs(sole_z[c]) < 2e-3)
+        both = c[1:] & c[:-1]
+        step = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
+        assert step[both].max() < 1e-3
+    assert SOLE_POINT.shape == (3,)
+
+
+def test_jump_flight_is_ballistic(robot):
+    clip, meta = _clip(robot, "jump_forward", seed=2, seconds=3.0)
+    fl = meta["flight"]
+    inner = np.where(fl[1:-1] & fl[:-2] & fl[2:])[0] + 1
+    assert len(inner) >= 5
+    dt = 1.0 / clip.fps
+    z = clip.root_pos[:, 2]
+    dd = z[inner + 1] - 2 * z[inner] + z[inner - 1]
+    assert np.allclose(dd, -G * dt * dt, atol=1e-9)
+    x = clip.root_pos[:, :2]
+    assert np.allclose(x[inner + 1] - 2 * x[inner] + x[inner - 1], 0.0, atol=1e-9)
+    # C1 across takeoff/landing: no velocity jump larger than one frame of gravity.
+    v = np.diff(z) / dt
+    assert np.abs(np.diff(v)).max() < 0.5
+
+
+def test_run_has_ballistic_flights(robot):
+    clip, meta = _clip(robot, "run", seed=1, seconds=4.0)
+    fl = meta["flight"]
+    inner = np.where(fl[1:-1] & fl[:-2] & fl[2:])[0] + 1
+    assert len(inner) > 0
+    z = clip.root_pos[:, 2]
+    assert np.allclose(z[inner + 1] - 2 * z[inner] + z[inner - 1], -G / clip.fps**2, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_wave_side_words(robot, seed):
+    clip, meta = _clip(robot, "wave", seed=seed, seconds=3.0)
+    side = meta["params"][0]["side"]
+    left = np.ptp(clip.dof_pos[:, 15:22], axis=0).sum()
+    right = np.ptp(clip.dof_pos[:, 22:29], axis=0).sum()
+    assert (right > left) == (side == "right")
+    assert all(side in c.text for c in clip.captions)
+    assert all(("left" if side == "right" else "right") not in c.text for c in clip.captions)
