@@ -106,3 +106,23 @@ def test_feature_mirror_matches_motion_mirror(robot, rng):
     np.testing.assert_array_equal(mirror_features(mirror_features(f)), f)
     perm, _ = mirror_map()
     assert np.array_equal(np.sort(perm), np.arange(262))
+
+
+def test_mirror_whole_sample(robot, rng):
+    from phygile.asfo.mirror import Sample, maybe_mirror, mirror_sample
+    from phygile.features.extract import extract_features
+
+    clip = random_clip(robot, rng, n=30)
+    clip.captions = [Caption("a person turns left and kicks with the right leg")]
+    s = Sample(clip, extract_features(robot, clip), list(clip.captions), ["kick_right", "turn_left"])
+    m = mirror_sample(robot, s)
+    assert m.captions[0].text == "a person turns right and kicks with the left leg"
+    assert m.clip.captions == m.captions and m.tags == ["kick_left", "turn_right"]
+    foot = slice(256, 260)
+    np.testing.assert_array_equal(m.features[:, foot], s.features[:, foot][:, [2, 3, 0, 1]])
+    back = mirror_sample(robot, m)
+    np.testing.assert_allclose(back.clip.qpos, s.clip.qpos, atol=1e-12)
+    np.testing.assert_array_equal(back.features, s.features)
+    assert back.captions == s.captions and back.tags == s.tags
+    g = np.random.default_rng(0)
+    assert maybe_mirror(robot, s, 0.0, g) is s and maybe_mirror(robot, s, 1.0, g).tags == m.tags

@@ -8,8 +8,14 @@ side-specific tags (``*_left`` ↔ ``*_right``) are mirrored together so the sam
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
-from phygile.data.motion import Caption
+import numpy as np
+
+from phygile.data.mirror import mirror_clip
+from phygile.data.motion import Caption, MotionClip
+from phygile.features.mirror import mirror_features
+from phygile.robot.g1 import G1
 
 _SIDE = re.compile(r"\b(left|right|lefts|rights|leftward|rightward|leftwards|rightwards|clockwise|counterclockwise|"
                    r"counter-clockwise|anticlockwise|anti-clockwise)\b", re.IGNORECASE)
@@ -45,3 +51,29 @@ def mirror_tag(tag: str) -> str:
 
 def mirror_tags(tags: list[str]) -> list[str]:
     return sorted(mirror_tag(t) for t in tags)
+
+
+@dataclass
+class Sample:
+    """One ASFO training draw: the motion, its 262-D features, captions and action tags."""
+
+    clip: MotionClip
+    features: np.ndarray | None
+    captions: list[Caption]
+    tags: list[str]
+
+
+def mirror_sample(robot: G1, sample: Sample) -> Sample:
+    """The whole sample mirrored left↔right, every part consistently (paper, ASFO paragraph)."""
+    caps = mirror_captions(sample.captions)
+    return Sample(
+        clip=mirror_clip(robot, sample.clip, captions=mirror_captions(sample.clip.captions)),
+        features=None if sample.features is None else mirror_features(sample.features),
+        captions=caps,
+        tags=mirror_tags(sample.tags),
+    )
+
+
+def maybe_mirror(robot: G1, sample: Sample, p_mir: float, rng: np.random.Generator) -> Sample:
+    """Use the mirrored sample with probability p_mir, the original otherwise."""
+    return mirror_sample(robot, sample) if rng.random() < p_mir else sample

@@ -60,14 +60,18 @@ def hash_unit(key: str, salt: str = "phygile") -> float:
 
 
 def assign_split(clip_id: str, ratios: Mapping[str, float] | None = None, salt: str = "phygile") -> str:
-    """Deterministic split of a clip by the hash of its parent id (ratios bucketed in their given order)."""
+    """Deterministic split of a clip by the hash of its parent id.
+
+    Buckets are laid out in a canonical order (train, val, test, then any other name alphabetically), so
+    the assignment does not depend on the order of keys in params (YAML writers may sort them).
+    """
     ratios = dict(DEFAULT_RATIOS if ratios is None else ratios)
     total = sum(ratios.values())
     if not ratios or any(v < 0 for v in ratios.values()) or abs(total - 1.0) > 1e-6:
         raise ValueError(f"split ratios must be >= 0 and sum to 1, got {ratios}")
     u = hash_unit(parent_id(clip_id), salt)
     acc = 0.0
-    names = list(ratios)
+    names = sorted(ratios, key=lambda n: (SPLITS.index(n) if n in SPLITS else len(SPLITS), n))
     for name in names:
         acc += ratios[name]
         if u < acc:

@@ -28,13 +28,13 @@ def run_features(p: dict[str, Any], robot: G1, motions: Path, out_dir: Path, sta
             raise ValueError(f"{motions}: clip {clip.clip_id} is at {clip.fps} fps, features.fps is {cfg.fps}: "
                              "rerun ingest (it resamples to features.fps)")
         feats[clip.clip_id] = extract_features(robot, clip, cfg)
-        meta[clip.clip_id] = {"split": assign_split(clip.clip_id, ratios, salt), "fps": clip.fps,
-                              "num_captions": len(clip.captions)}
-    train = [f for cid, f in feats.items() if meta[cid]["split"] == "train"]
+        meta[clip.clip_id] = {"fps": clip.fps, "num_captions": len(clip.captions)}
+    split = {cid: assign_split(cid, ratios, salt) for cid in feats}
+    train = [f for cid, f in feats.items() if split[cid] == "train"]
     if not train:
         raise ValueError("features: the train split is empty (too few clips for the split ratios?)")
     stats = compute_stats(np.concatenate(train))
-    write_feature_dataset(out_dir, feats, meta)
+    write_feature_dataset(out_dir, feats, meta, fps=cfg.fps, ratios=ratios, salt=salt)
     stats.save(stats_path)
-    counts = {s: sum(m["split"] == s for m in meta.values()) for s in ratios}
+    counts = {s: sum(v == s for v in split.values()) for s in ratios}
     return {"clips": len(clips), "frames": int(sum(len(f) for f in feats.values())), "split_clips": counts}

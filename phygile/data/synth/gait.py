@@ -14,14 +14,30 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from phygile.core.rotations import quat_to_mat
 from phygile.data.synth.ik import ankle_height
-from phygile.data.synth.plan import HIP_HALF_WIDTH, Plan, Style, neutral_plan, reach_height
+from phygile.data.synth.plan import (
+    HIP_DROP,
+    HIP_HALF_WIDTH,
+    LEG_REACH,
+    Plan,
+    Style,
+    neutral_plan,
+    reach_height,
+    rpy_quat,
+)
 
 G = 9.81
 #: Lowest pelvis height at which a flat rear stance foot stays within the ankle dorsiflexion limit.
 MIN_WALK_Z = 0.69
 #: Peak toe-down foot pitch mid-swing (keeps the ankle inside its dorsiflexion limit).
 SWING_PITCH = 0.35
+#: Hip-to-ankle distance a swing foot target is kept within (below ``LEG_REACH``: the toe-down swing pitch
+#: and the ankle limits cost a little reach), and where the smooth pull toward the hip starts.
+SWING_REACH = 0.625
+SWING_REACH_KNEE = 0.57
+#: Largest stance-foot yaw relative to the pelvis a planned turn may ask for (toe-in is reachable to ~0.6 rad).
+MAX_REL_YAW = 0.5
 #: Fraction of the swing spent lifting (and lowering) the foot before it travels horizontally.
 SWING_LIFT = 0.25
 
@@ -130,6 +146,41 @@ def hip_offsets(plan: Plan) -> np.ndarray:
         hy = plan.pelvis_pos[:, 1] + np.cos(yaw) * sgn * HIP_HALF_WIDTH
         out[:, side] = np.hypot(plan.foot_pos[:, side, 0] - hx, plan.foot_pos[:, side, 1] - hy)
     return out
+
+
+def hip_points(plan: Plan) -> np.ndarray:
+    """World positions (T, 2, 3) of the hips (pelvis pose incl. roll / pitch; left, right)."""
+    rpy = plan.pelvis_rpy
+    rot = quat_to_mat(rpy_quat(rpy[:, 0], rpy[:, 1], rpy[:, 2]))  # (T, 3, 3)
+    local = np.array([[0.0, HIP_HALF_WIDTH, -HIP_DROP], [0.0, -HIP_HALF_WIDTH, -HIP_DROP]])
+    return plan.pelvis_pos[:, None, :] + np.einsum("tij,sj->tsi", rot, local)
+
+
+def reach_cap(plan: Plan, reach: float = LEG_REACH) -> np.ndarray:
+    """Highest pelvis z (T, 2) that keeps each foot target within ``reach`` of its hip (current orientation)."""
+    hips = hip_points(plan)
+    d = plan.foot_pos - hips
+    e2 = np.minimum(d[..., 0] ** 2 + d[..., 1] ** 2, (0.95 * reach) ** 2)
+    drop = plan.pelvis_pos[:, None, 2] - hips[..., 2]
+    return plan.foot_pos[..., 2] + drop + np.sqrt(reach**2 - e2)
+
+
+def limit_swing_reach(plan: Plan, reach: float = SWING_REACH, knee: float = SWING_REACH_KNEE) -> None:
+    """Pull swing-foot targets toward their hip so the hip-to-ankle distance stays below ``reach``.
+
+    Distances under ``knee`` are kept; above it they are compressed smoothly (C1) into [knee, reach),
+    so the arc stays continuous at liftoff / touchdown as long as the stance targets lie within ``knee``.
+    """
+    sw = ~plan.contact
+    if not sw.any():
+        return
+    hips = hip_points(plan)
+    d = plan.foot_pos - hips
+    n = np.linalg.norm(d, axis=-1)
+    span = reach - knee
+    soft = knee + span * np.tanh(np.maximum(n - knee, 0.0) / span)
+    scale = np.where(sw & (n > knee), soft / np.maximum(n, 1e-9), 1.0)
+    plan.foot_pos[:] = hips + d * scale[..., None]
 
 
 @dataclass(frozen=True)
