@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from phygile.core.params import check_keys
 from phygile.core.rotations import quat_slerp
 from phygile.data.captions import CaptionIndex, read_captions
 from phygile.data.errors import FormatError
@@ -62,9 +63,7 @@ class IngestConfig:
     def from_params(cls, p: dict[str, Any], fps: float) -> IngestConfig:
         p = dict(p)
         sources = [Source.from_params(s) for s in p.pop("sources", [])]
-        unknown = set(p) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise KeyError(f"params ingest: unknown keys {sorted(unknown)}")
+        check_keys(cls, p, "ingest")
         if p.get("joint_limit_policy", "clamp") not in ("clamp", "reject"):
             raise KeyError("params ingest.joint_limit_policy must be 'clamp' or 'reject'")
         if "root_height_range" in p:

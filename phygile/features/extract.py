@@ -32,12 +32,13 @@ Speed: FK is one ``mj_kinematics`` per frame on a reused ``MjData`` copying only
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
 
+from phygile.core.params import from_params
 from phygile.core.rotations import quat_conj, quat_log, quat_mul, quat_rotate, quat_yaw, yaw_quat
 from phygile.data.motion import MotionClip
 from phygile.features import layout as L
@@ -56,11 +57,7 @@ class FeatureConfig:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> FeatureConfig:
-        p = dict(p or {})
-        unknown = set(p) - {f.name for f in fields(cls)}
-        if unknown:
-            raise KeyError(f"params features: unknown keys {sorted(unknown)}")
-        return cls(**p)
+        return from_params(cls, p, "features")
 
 
 # -- canonical heading ---------------------------------------------------------------------------

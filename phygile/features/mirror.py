@@ -14,20 +14,19 @@ from functools import lru_cache
 import numpy as np
 
 from phygile.features import layout as L
-from phygile.robot.g1 import FOOT_CONTACT_BODIES, HAND_CONTACT_POINTS, JOINT_NAMES, RIC_POINTS, VEL_POINTS
-
-
-def _swap(name: str) -> str:
-    if name.startswith("left_"):
-        return "right_" + name[5:]
-    if name.startswith("right_"):
-        return "left_" + name[6:]
-    return name
+from phygile.robot.g1 import (
+    FOOT_CONTACT_BODIES,
+    HAND_CONTACT_POINTS,
+    JOINT_NAMES,
+    RIC_POINTS,
+    VEL_POINTS,
+    swap_side,
+)
 
 
 def _point_block(names: tuple[str, ...], start: int, perm: np.ndarray, sign: np.ndarray) -> None:
     for i, n in enumerate(names):
-        j = names.index(_swap(n))
+        j = names.index(swap_side(n))
         perm[start + 3 * i : start + 3 * i + 3] = start + 3 * j + np.arange(3)
         sign[start + 3 * i + 1] = -1.0
 
@@ -44,12 +43,12 @@ def mirror_map() -> tuple[np.ndarray, np.ndarray]:
     _point_block(VEL_POINTS, L.LOCAL_VEL.start, perm, sign)
     r0 = L.ROT6D.start
     for i, n in enumerate(JOINT_NAMES):
-        j = JOINT_NAMES.index(_swap(n))
+        j = JOINT_NAMES.index(swap_side(n))
         perm[r0 + 6 * i : r0 + 6 * i + 6] = r0 + 6 * j + np.arange(6)
         sign[r0 + 6 * i : r0 + 6 * i + 6] = [1.0, -1.0, 1.0, -1.0, 1.0, -1.0]
     for names, block in ((FOOT_CONTACT_BODIES, L.FOOT_CONTACT), (HAND_CONTACT_POINTS, L.HAND_CONTACT)):
         for i, n in enumerate(names):
-            perm[block.start + i] = block.start + names.index(_swap(n))
+            perm[block.start + i] = block.start + names.index(swap_side(n))
     return perm, sign
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from phygile.core.io import write_json
+from phygile.core.params import check_keys
 from phygile.label.schema import extract_json, validate
 
 log = logging.getLogger(__name__)
@@ -98,10 +99,7 @@ class ChatConfig:
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> ChatConfig:
         """Build from a params mapping; unknown or missing required keys raise ``KeyError``."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(params) - names)
-        if unknown:
-            raise KeyError(f"ChatConfig: unknown key(s) {unknown} (allowed: {sorted(names)})")
+        check_keys(cls, params, "llm")
         missing = sorted(n for n in ("base_url", "model") if n not in params)
         if missing:
             raise KeyError(f"ChatConfig: missing required key(s) {missing}")

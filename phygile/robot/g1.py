@@ -19,6 +19,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from phygile.core.params import from_params
+
 NUM_DOF = 29
 
 #: Unitree joint order (also Menagerie's qpos order): L leg 6, R leg 6, waist 3, L arm 7, R arm 7.
@@ -104,11 +106,7 @@ class G1Config:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> G1Config:
-        p = dict(p or {})
-        unknown = set(p) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise KeyError(f"params robot: unknown keys {sorted(unknown)}")
-        return cls(**p)
+        return from_params(cls, p, "robot")
 
     @property
     def control_dt(self) -> float:
@@ -211,7 +209,7 @@ class G1:
     def mirror_perm(self) -> np.ndarray:
         """perm[i] = index of the joint that is i's left↔right counterpart (itself for the waist)."""
         idx = {n: i for i, n in enumerate(JOINT_NAMES)}
-        return np.array([idx[_swap_side(n)] for n in JOINT_NAMES])
+        return np.array([idx[swap_side(n)] for n in JOINT_NAMES])
 
     @cached_property
     def mirror_sign(self) -> np.ndarray:
@@ -225,10 +223,11 @@ class G1:
     @cached_property
     def body_mirror_perm(self) -> np.ndarray:
         """Body id → id of its left↔right counterpart."""
-        return np.array([self.body_id(_swap_side(n)) if n else 0 for n in self.body_names])
+        return np.array([self.body_id(swap_side(n)) if n else 0 for n in self.body_names])
 
 
-def _swap_side(name: str) -> str:
+def swap_side(name: str) -> str:
+    """'left_x' ↔ 'right_x'; names without a side are their own counterpart."""
     if name.startswith("left_"):
         return "right_" + name[5:]
     if name.startswith("right_"):

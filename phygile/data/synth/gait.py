@@ -171,16 +171,30 @@ def limit_swing_reach(plan: Plan, reach: float = SWING_REACH, knee: float = SWIN
     Distances under ``knee`` are kept; above it they are compressed smoothly (C1) into [knee, reach),
     so the arc stays continuous at liftoff / touchdown as long as the stance targets lie within ``knee``.
     """
-    sw = ~plan.contact
-    if not sw.any():
+    if plan.contact.all():
         return
     hips = hip_points(plan)
     d = plan.foot_pos - hips
     n = np.linalg.norm(d, axis=-1)
     span = reach - knee
     soft = knee + span * np.tanh(np.maximum(n - knee, 0.0) / span)
-    scale = np.where(sw & (n > knee), soft / np.maximum(n, 1e-9), 1.0)
-    plan.foot_pos[:] = hips + d * scale[..., None]
+    scale = np.where(n > knee, soft / np.maximum(n, 1e-9), 1.0)
+    w = swing_weight(plan.contact)
+    plan.foot_pos[:] = hips + d * (1.0 + w * (scale - 1.0))[..., None]
+
+
+def swing_weight(contact: np.ndarray, frames: int = 3) -> np.ndarray:
+    """(T, 2) weight: 0 in stance, min-jerk up to 1 within ``frames`` of each liftoff / touchdown."""
+    out = np.zeros(contact.shape)
+    n = contact.shape[0]
+    idx = np.arange(n)
+    for side in range(contact.shape[1]):
+        c = contact[:, side]
+        last = np.maximum.accumulate(np.where(c, idx, -n))  # latest stance frame at or before i
+        nxt = np.minimum.accumulate(np.where(c, idx, 2 * n)[::-1])[::-1]  # next stance frame at or after i
+        gap = np.minimum(idx - last, nxt - idx).astype(np.float64)
+        out[:, side] = np.where(c, 0.0, min_jerk(gap / (frames + 1)))
+    return out
 
 
 @dataclass(frozen=True)
@@ -230,6 +244,7 @@ def walk(style: Style, fps: float, seconds: float, family: str, gait: Gait, v_fw
     bob = 0.008 * np.cos(2 * np.pi * (t - t0) / gait.period) * env
     plan.pelvis_pos[:, 2] = style.stand_z + (z_walk - style.stand_z) * zenv + bob
     plan.pelvis_rpy[:, 1] = 0.03 * abs(v_fwd) * np.sign(v_fwd) * env
+    limit_swing_reach(plan)
     return plan
 
 
@@ -262,9 +277,16 @@ def run(style: Style, fps: float, seconds: float, family: str, gait: Gait, speed
     plan.pelvis_pos[:, :2] = xy
     place_feet(plan, steps, style, gait.swing_h, xy, yaw, gait.stance)
     plan.flight = in_flight.copy()
-    plan.pelvis_pos[:, 2] = _bounce(t, flights, style.stand_z,
-                                    float(reach_height(speed * gait.stance / 2 + 0.02)) - 0.01, t0)
     plan.pelvis_rpy[:, 1] = 0.04 + 0.05 * v
+    # Takeoff / touchdown height: every stance target of the running phase (where the stance Hermites
+    # stay at or below it) within reach of its hip, given the actual placements and the pelvis pitch.
+    z_to = float(reach_height(speed * gait.stance / 2 + 0.02)) - 0.01
+    if flights:
+        cap = np.where(plan.contact, reach_cap(plan) - 0.005, np.inf).min(axis=1)
+        run_phase = (t >= flights[0][0] - gait.stance) & (t <= flights[-1][1] + gait.stance)
+        z_to = min(z_to, float(cap[run_phase].min()))
+    plan.pelvis_pos[:, 2] = _bounce(t, flights, style.stand_z, z_to, t0)
+    limit_swing_reach(plan)
     return plan
 
 
