@@ -197,3 +197,21 @@ def test_motions_parquet_round_trip_exact(robot, tmp_path):
         assert a.clip_id == b.clip_id and a.fps == b.fps and a.captions == b.captions and a.source == b.source
         assert np.array_equal(a.root_pos, b.root_pos) and np.array_equal(a.root_quat, b.root_quat)
         assert np.array_equal(a.dof_pos, b.dof_pos)
+
+
+def test_unexpected_reader_failure_is_a_reject_not_a_crash(robot, tmp_path, monkeypatch):
+    import phygile.data.ingest as ing
+
+    for i in range(2):
+        write_mjlab_csv(tmp_path / f"c{i}.csv", make_clip(robot, f"c{i}", seed=i))
+    real = ing.read_motion
+
+    def flaky(path, *a, **k):
+        if Path(path).name == "c1.csv":
+            raise IndexError("boom")
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(ing, "read_motion", flaky)
+    res = ingest(cfg_for([{"path": str(tmp_path / "*.csv"), "fps": 50}]), robot, progress=False)
+    assert [c.clip_id for c in res.clips] == ["c0"]
+    assert res.report["rejected"][0]["reason"] == "unexpected IndexError: boom"

@@ -179,6 +179,9 @@ def ingest(cfg: IngestConfig, robot: G1, progress: bool = True) -> IngestResult:
             except FormatError as e:
                 rejected.append(e.as_record())
                 continue
+            except Exception as e:  # a reader bug or an unforeseen input must not sink the other files
+                rejected.append({"file": str(f), "where": "", "reason": f"unexpected {type(e).__name__}: {e}"})
+                continue
             seen[clip.clip_id] = str(f)
             clip.captions = caps.get(clip.clip_id)
             if not clip.captions:

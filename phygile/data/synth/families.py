@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from phygile.data.synth import upper
-from phygile.data.synth.gait import SWING_LIFT, Gait, envelope, jump, lift_profile, min_jerk, run, walk
+from phygile.data.synth.gait import MAX_REL_YAW, SWING_LIFT, Gait, envelope, jump, lift_profile, min_jerk, run, walk
 from phygile.data.synth.ik import ankle_height
 from phygile.data.synth.plan import Plan, Style, concat, neutral_plan
 
@@ -291,7 +291,12 @@ def b_spin(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple
     d = float(rng.choice([-1, 1]))
     g = Gait(float(rng.uniform(0.28, 0.32)), 0.56, 0.075, 0 if d > 0 else 1)
     move = max(0.8, sec - 0.3 - (2 * g.period + g.swing + 0.25))
-    p = walk(st, fps, sec, "spin", g, yaw_rate=d * 2 * np.pi * turns / (move - 0.5 * min(0.6, 0.4 * move)))
+    span = move - 0.5 * min(0.6, 0.4 * move)
+    # A stance foot stays fixed while the pelvis turns under it: keep that relative yaw (± rate·stance/2)
+    # within the hips' reach by spinning fewer turns when the clip is short (min_seconds fits one turn).
+    fit = MAX_REL_YAW * 2 / g.stance * span / (2 * np.pi)
+    turns = max([1.0] + [x for x in (1.0, 1.5, 2.0) if x <= min(turns, fit)])
+    p = walk(st, fps, sec, "spin", g, yaw_rate=d * 2 * np.pi * turns / span)
     upper.tuck_arms(p, envelope(p.t, 0.1, sec - 0.1, 0.4))
     return p, {"side": "left" if d > 0 else "right", "turns": turns}
 
@@ -386,7 +391,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
     Family("jump_forward", 7, 3.0, "jump forward", b_jump_forward, 2.4),
     Family("crouch", 8, 2.0, "crouch", b_crouch, 2.4),
     Family("kneel", 8, 2.0, "kneel", b_kneel, 3.0),
-    Family("spin", 9, 1.5, "spin", b_spin, 2.4),
+    Family("spin", 9, 1.5, "spin", b_spin, 4.0),
     Family("dance", 10, 2.0, "dance", b_dance, 3.0, chainable=False),
     Family("stairs", 11, 2.0, "climb stairs", b_stairs, 3.0, chainable=False),
     Family("step_over", 11, 1.2, "step over an obstacle", b_step_over, 3.0, chainable=False),

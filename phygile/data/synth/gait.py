@@ -118,7 +118,11 @@ def place_feet(plan: Plan, steps: list[Step], style: Style, swing_h: float | lis
         plan.foot_pos[sel, st.side, :2] = (1 - w) * world + w * body
         plan.foot_pos[sel, st.side, 2] = z0 + float(heights[k]) * lift_profile(s)
         plan.foot_pitch[sel, st.side] = SWING_PITCH * bump(s)
-        plan.foot_yaw[sel, st.side] = cur_yaw[st.side] * (1 - b[:, 0]) + yaw * b[:, 0]
+        # Yaw blends like the position: world-fixed near the ground, pelvis-relative mid-swing, so a
+        # turning pelvis does not wind the swing hip past the stance foot's relative yaw.
+        yaw_world = cur_yaw[st.side] * (1 - b[:, 0]) + yaw * b[:, 0]
+        yaw_body = path_yaw[sel] + (cur_yaw[st.side] - path_yaw[i0]) * (1 - b[:, 0]) + (yaw - path_yaw[i1]) * b[:, 0]
+        plan.foot_yaw[sel, st.side] = (1 - w[:, 0]) * yaw_world + w[:, 0] * yaw_body
         plan.contact[sel, st.side] = False
         after = t >= st.land
         plan.foot_pos[after, st.side] = tgt
