@@ -133,3 +133,45 @@ def test_wave_side_words(robot, seed):
     assert (right > left) == (side == "right")
     assert all(side in c.text for c in clip.captions)
     assert all(("left" if side == "right" else "right") not in c.text for c in clip.captions)
+
+
+def _foot_errors(robot, clip, meta):
+    kin = forward_kinematics(robot, clip.qpos)
+    bids = [robot.body_id(n) for n in ("left_ankle_roll_link", "right_ankle_roll_link")]
+    return np.linalg.norm(kin.xpos[:, bids] - meta["foot_targets"], axis=-1)
+
+
+def test_double_stance_reachable_every_family(robot):
+    """Both feet planned on the floor ⇒ the leg IK meets both targets (regression: fast spins, 0.37)."""
+    for k, fam in enumerate(sorted(FAMILIES)):
+        seconds = max(FAMILIES[fam].min_seconds, 2.5)
+        _, meta = generate_clip(fam, np.random.default_rng(k), robot, 50.0, seconds, "t")
+        both = meta["contact"].all(axis=1)
+        assert both.any(), fam
+        assert meta["ik_residual"][both].max() < 5e-3, fam
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_spin_short_clip_reachable(robot, seed):
+    _, meta = _clip(robot, "spin", seed=seed, seconds=FAMILIES["spin"].min_seconds)
+    assert meta["ik_residual"].max() < 5e-3
+    assert meta["params"][0]["turns"] >= 1.0
+
+
+@pytest.mark.parametrize("family", ["run", "jog"])
+def test_run_swing_feet_reachable(robot, family):
+    for seed in (0, 4):
+        clip, meta = _clip(robot, family, seed=seed, seconds=5.0)
+        err = _foot_errors(robot, clip, meta)
+        c = meta["contact"]
+        assert err[~c].max() < 0.02, family
+        assert err[c].max() < 3e-3, family  # stance: no out-of-reach touchdown / takeoff
+
+
+@pytest.mark.parametrize(("lo", "hi"), [(1.0, 2.0), (8.0, 12.0)])
+def test_short_and_long_durations(robot, tmp_path, lo, hi):
+    fams = ["walk", "run", "spin", "step_over", "dance", ["jog", "turn"], "jump_forward", "kneel"]
+    cfg = SynthConfig(num_clips=len(fams), min_seconds=lo, max_seconds=hi, seed=3, captions_per_clip=1)
+    m = synthesize(cfg, robot, tmp_path / "lib", families=fams)
+    assert m["num_clips"] == len(fams)
+    assert m["max_double_stance_ik_residual"] < 5e-3

@@ -289,7 +289,14 @@ def run(style: Style, fps: float, seconds: float, family: str, gait: Gait, speed
         cap = np.where(plan.contact, reach_cap(plan) - 0.005, np.inf).min(axis=1)
         run_phase = (t >= flights[0][0] - gait.stance) & (t <= flights[-1][1] + gait.stance)
         z_to = min(z_to, float(cap[run_phase].min()))
-    plan.pelvis_pos[:, 2] = _bounce(t, flights, style.stand_z, z_to, t0)
+    z = _bounce(t, flights, style.stand_z, z_to, t0)
+    # The stance Hermites dip below takeoff height; a deep dip bends a flat stance foot past the
+    # ankle dorsiflexion limit. Floor them smoothly (C1; flights and their ends lie above the knee).
+    knee = 0.01
+    lo = min(MIN_WALK_Z - 0.005, z_to - knee)
+    x = np.clip(z - lo, -knee, None)
+    floored = lo + np.where(x >= knee, x, (x + knee) ** 2 / (4 * knee))
+    plan.pelvis_pos[:, 2] = np.where(in_flight, z, floored)
     limit_swing_reach(plan)
     return plan
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 import os
 from collections import Counter
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from phygile.core.io import atomic_path, write_json
+from phygile.core.params import from_params
 from phygile.core.rotations import wxyz_to_xyzw
 from phygile.data.motion import Caption, MotionClip
 from phygile.data.synth import captions as cap
@@ -41,11 +42,7 @@ class SynthConfig:
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> SynthConfig:
-        p = dict(p or {})
-        unknown = set(p) - {f.name for f in fields(cls)}
-        if unknown:
-            raise KeyError(f"params synth: unknown keys {sorted(unknown)}")
-        return cls(**p)
+        return from_params(cls, p, "synthesize")
 
 
 def clip_id(index: int) -> str:

@@ -1,0 +1,139 @@
+"""Training data for the generator: normalized 262-D windows + caption token embeddings, ASFO-weighted.
+
+Per draw (paper, Sec. "Motion Generation", ASFO paragraph): a clip is drawn with probability ∝ its
+ASFO multiplier r_j; one of its captions is drawn uniformly; a random window of at most ``max_frames``
+frames is cropped; with probability p_mir the whole sample is mirrored (features via
+:func:`phygile.features.mirror.mirror_features`, caption via :func:`phygile.asfo.mirror.mirror_text`).
+Features are mirrored *before* block-wise normalization (the stats are not mirror-symmetric).
+Levels excluded by the ``label`` stage (11–12 by default) are left out. Caption token embeddings of the
+frozen encoder are computed once for every distinct (and mirrored) caption.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+
+from phygile.asfo.mirror import mirror_text
+from phygile.core.text_encoder import TextEncoder
+from phygile.data.motion import read_captions_only
+from phygile.features.dataset import load_split
+from phygile.features.mirror import mirror_features
+from phygile.features.stats import FeatureStats
+
+
+@dataclass
+class ClipEntry:
+    clip_id: str
+    offset: int
+    length: int
+    captions: list[int]  # indices into the text table
+    mirrored_captions: list[int]
+    weight: float  # r_j
+    p_mir: float
+
+
+class TextTable:
+    """Distinct caption strings → padded encoder token embeddings (computed once, frozen encoder)."""
+
+    def __init__(self, encoder: TextEncoder, texts: list[str], batch: int = 128) -> None:
+        self.texts = texts
+        self.index = {t: i for i, t in enumerate(texts)}
+        embs, masks = [], []
+        for i in range(0, len(texts), batch):
+            e, m = encoder.tokens(texts[i : i + batch])
+            embs.append(e)
+            masks.append(m)
+        n = max((e.shape[1] for e in embs), default=1)
+        pad = lambda x, v: torch.nn.functional.pad(x, (0, 0, 0, n - x.shape[1]), value=v) if x.dim() == 3 else \
+            torch.nn.functional.pad(x, (0, n - x.shape[1]), value=v)  # noqa: E731
+        self.emb = torch.cat([pad(e, 0.0) for e in embs]) if embs else torch.zeros(0, n, encoder.dim)
+        self.mask = torch.cat([pad(m, False) for m in masks]) if masks else torch.zeros(0, n, dtype=torch.bool)
+
+    def batch(self, ids: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, enc_dim), (B, N) trimmed to the longest caption in the batch."""
+        mask = self.mask[ids]
+        n = int(mask.sum(1).max()) if len(ids) else 1
+        return self.emb[ids, :n], mask[:, :n]
+
+
+def _asfo_table(path: Path | None) -> dict[str, tuple[float, float]]:
+    if path is None or not Path(path).exists():
+        return {}
+    t = pq.read_table(path, columns=["clip_id", "r", "p_mir"]).to_pydict()
+    return {c: (float(r), float(p)) for c, r, p in zip(t["clip_id"], t["r"], t["p_mir"], strict=True)}
+
+
+def _excluded(path: Path | None) -> set[str]:
+    if path is None or not Path(path).exists():
+        return set()
+    t = pq.read_table(path, columns=["clip_id", "excluded"]).to_pydict()
+    return {c for c, e in zip(t["clip_id"], t["excluded"], strict=True) if e}
+
+
+class MotionTextData:
+    """One split of the feature dataset joined with captions, ASFO weights and exclusions."""
+
+    def __init__(self, features_dir: Path, split: str, motions: Path, stats: FeatureStats, encoder: TextEncoder,
+                 asfo: Path | None = None, difficulty: Path | None = None, min_frames: int = 16,
+                 mirror: bool = True) -> None:
+        self.frames, index = load_split(features_dir, split)
+        self.stats = stats
+        caps = dict(read_captions_only(motions))
+        weights = _asfo_table(asfo)
+        excluded = _excluded(difficulty)
+        texts: dict[str, None] = {}
+        rows = []
+        for r in index.itertuples():
+            cs = [c.text for c in caps.get(r.clip_id, []) if c.whole_clip]
+            if not cs or r.clip_id in excluded or r.num_frames < min_frames:
+                continue
+            w, p = weights.get(r.clip_id, (1.0, 0.0))
+            p = p if mirror else 0.0
+            mcs = [mirror_text(c) for c in cs] if p > 0 else []
+            for t in cs + mcs:
+                texts.setdefault(t, None)
+            rows.append((r.clip_id, int(r.offset), int(r.num_frames), cs, mcs, w, p))
+        if not rows:
+            raise ValueError(f"{features_dir}/{split}: no usable clip (captions, length ≥ {min_frames}, not excluded)")
+        self.text = TextTable(encoder, list(texts))
+        ix = self.text.index
+        self.clips = [ClipEntry(c, o, n, [ix[t] for t in cs], [ix[t] for t in mcs], w, p)
+                      for c, o, n, cs, mcs, w, p in rows]
+        w = np.array([c.weight for c in self.clips])
+        self.prob = w / w.sum()
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    def window(self, clip: ClipEntry, start: int, length: int, mirrored: bool) -> np.ndarray:
+        x = self.frames[clip.offset + start : clip.offset + start + length]
+        return mirror_features(x) if mirrored else x
+
+    def sample_batch(self, rng: np.random.Generator, batch_size: int, max_frames: int
+                     ) -> dict[str, torch.Tensor]:
+        """x0 (B,T,262) normalized, frame_mask (B,T), token_emb (B,N,E), token_mask (B,N), clip index (B,)."""
+        picks = rng.choice(len(self.clips), size=batch_size, p=self.prob)
+        xs, text_ids, lengths = [], [], []
+        for k in picks:
+            c = self.clips[k]
+            length = min(c.length, max_frames)
+            start = int(rng.integers(0, c.length - length + 1))
+            mirrored = bool(c.p_mir > 0 and rng.random() < c.p_mir)
+            pool = c.mirrored_captions if mirrored else c.captions
+            text_ids.append(pool[int(rng.integers(len(pool)))])
+            xs.append(self.window(c, start, length, mirrored))
+            lengths.append(length)
+        t = max(lengths)
+        x0 = np.zeros((batch_size, t, xs[0].shape[1]), np.float32)
+        mask = np.zeros((batch_size, t), bool)
+        for i, x in enumerate(xs):
+            x0[i, : len(x)] = self.stats.normalize(x)
+            mask[i, : len(x)] = True
+        emb, tmask = self.text.batch(text_ids)
+        return {"x0": torch.from_numpy(x0), "frame_mask": torch.from_numpy(mask), "token_emb": emb,
+                "token_mask": tmask, "clip": torch.from_numpy(picks)}
