@@ -3,9 +3,12 @@
 Design (TMR, Petrovich et al. 2023, without its VAE/reconstruction branch; the HumanML3D evaluator's role):
 
 * **Motion encoder**: per-frame input normalization ((x − mean) / std, the 36-D stats of the train split,
-  stored as buffers with the model) → Linear(36 → d_model) + learned positional embedding (``max_frames``
-  positions) → pre-norm TransformerEncoder over frames with a key-padding mask → masked mean pooling over
-  real frames → LayerNorm → Linear(d_model → d_emb) → L2 normalization.
+  stored as buffers with the model; padded frames set to 0 after it) → Linear(36·k → d_model) on tokens of
+  k = ``frames_per_token`` consecutive frames + learned positional embedding (⌈max_frames / k⌉ positions)
+  → pre-norm TransformerEncoder over the tokens with a key-padding mask (a token is real when any of its
+  frames is) → masked mean pooling over real tokens → LayerNorm → Linear(d_model → d_emb) → L2
+  normalization. k = 1 is TMR's per-frame encoder; the default k = 3 (10 tokens/s at 30 fps) is a
+  CPU-budget choice: attention and activations shrink ~3–9× and no frame is dropped (unlike subsampling).
 * **Text encoder**: the frozen MiniLM sentence embedding (384-D, :func:`phygile.core.text_encoder.cached_encoder`)
   → 2-layer MLP (384 → text_hidden → d_emb, GELU) → L2 normalization.
 * **Loss**: symmetric InfoNCE on the cosine similarity / temperature (0.1), motion→text and text→motion;
@@ -47,11 +50,13 @@ class EvaluatorConfig:
     """Evaluator architecture (``params.yaml: evaluator.model``)."""
 
     input_dim: int = REPR_DIM
+    frames_per_token: int = 3
     d_model: int = 128
-    n_layers: int = 3
+    n_layers: int = 2
     n_heads: int = 4
     ff_dim: int = 256
-    dropout: float = 0.1
+    dropout: float = 0.0  # transformer (costly on CPU; random crops + caption draws regularize)
+    text_dropout: float = 0.1
     max_frames: int = 90  # 3 s at 30 fps: learned positions, training crop length, window length
     window_stride: int = 45  # frames between windows of a longer motion
     text_dim: int = 384  # MiniLM sentence embedding
@@ -67,6 +72,8 @@ class EvaluatorConfig:
             raise ValueError(f"evaluator.model: d_model {cfg.d_model} not divisible by n_heads {cfg.n_heads}")
         if not (0 < cfg.window_stride <= cfg.max_frames):
             raise ValueError(f"evaluator.model: window_stride must be in (0, max_frames], got {cfg.window_stride}")
+        if cfg.frames_per_token < 1:
+            raise ValueError(f"evaluator.model: frames_per_token must be >= 1, got {cfg.frames_per_token}")
         if not cfg.temperature > 0:
             raise ValueError(f"evaluator.model: temperature must be > 0, got {cfg.temperature}")
         return cfg
@@ -87,8 +94,9 @@ class MotionEncoder(nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(cfg.input_dim))
         self.register_buffer("std", torch.ones(cfg.input_dim))
-        self.inp = nn.Linear(cfg.input_dim, cfg.d_model)
-        self.pos = nn.Parameter(torch.randn(cfg.max_frames, cfg.d_model) * 0.02)
+        self.k = cfg.frames_per_token
+        self.inp = nn.Linear(cfg.input_dim * self.k, cfg.d_model)
+        self.pos = nn.Parameter(torch.randn(-(-cfg.max_frames // self.k), cfg.d_model) * 0.02)
         layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.n_heads, cfg.ff_dim, cfg.dropout, activation="gelu",
                                            batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
@@ -96,8 +104,16 @@ class MotionEncoder(nn.Module):
         self.proj = nn.Linear(cfg.d_model, cfg.d_emb)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """x (B, T, 36) raw representation, mask (B, T) True on real frames → (B, d_emb) unit vectors."""
-        h = self.inp((x - self.mean) / self.std) + self.pos[: x.shape[1]]
+        """x (B, T, 36) raw representation, mask (B, T) True on real frames (a prefix) → (B, d_emb) unit vectors."""
+        b, t, c = x.shape
+        z = ((x - self.mean) / self.std) * mask.unsqueeze(-1).to(x.dtype)
+        pad = -t % self.k
+        if pad:
+            z = F.pad(z, (0, 0, 0, pad))
+            mask = F.pad(mask, (0, pad), value=False)
+        n = (t + pad) // self.k
+        mask = mask.reshape(b, n, self.k).any(-1)
+        h = self.inp(z.reshape(b, n, self.k * c)) + self.pos[:n]
         h = self.encoder(h, src_key_padding_mask=~mask)
         m = mask.unsqueeze(-1).to(h.dtype)
         pooled = (h * m).sum(1) / m.sum(1).clamp(min=1.0)
@@ -107,7 +123,7 @@ class MotionEncoder(nn.Module):
 class TextHead(nn.Module):
     def __init__(self, cfg: EvaluatorConfig) -> None:
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(cfg.text_dim, cfg.text_hidden), nn.GELU(), nn.Dropout(cfg.dropout),
+        self.mlp = nn.Sequential(nn.Linear(cfg.text_dim, cfg.text_hidden), nn.GELU(), nn.Dropout(cfg.text_dropout),
                                  nn.Linear(cfg.text_hidden, cfg.d_emb))
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:

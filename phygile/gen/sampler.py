@@ -16,7 +16,8 @@ sample equals the known frames exactly.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import torch
 from torch import nn
@@ -36,6 +37,17 @@ def lengths_to_mask(lengths: torch.Tensor, max_len: int | None = None) -> torch.
 def cfg_combine(pred_cond: torch.Tensor, pred_base: torch.Tensor, scale: float) -> torch.Tensor:
     """m̂ = m̂_base + s (m̂_cond − m̂_base); base = unconditional or negative-prompt prediction."""
     return pred_base + scale * (pred_cond - pred_base)
+
+
+@contextmanager
+def _eval_mode(module: nn.Module) -> Iterator[None]:
+    """Temporarily switch off dropout; restores the previous train/eval mode."""
+    was_training = module.training
+    module.eval()
+    try:
+        yield
+    finally:
+        module.train(was_training)
 
 
 def _cat_cond(a: TextCond, b: TextCond) -> TextCond:
@@ -143,85 +155,53 @@ class Generator(nn.Module):
         of a negative prompt replacing the unconditional branch. prefix (B, P, 262) with prefix_len
         (int or (B,), default P) and target_frame (B, 262) at index length−1: clamped known frames.
         """
-        was_training = self.training
-        self.eval()
-        try:
-            return self._sample(
-                token_emb,
-                token_mask,
-                length,
-                steps,
-                guidance,
-                negative,
-                prefix,
-                prefix_len,
-                target_frame,
-                generator,
-                eta,
-            )
-        finally:
-            self.train(was_training)
+        with _eval_mode(self):
+            B, dev = token_emb.shape[0], token_emb.device
+            F_ = self.cfg.feat_dim
+            lengths = torch.as_tensor(length, dtype=torch.long, device=dev).expand(B).clone()
+            if int(lengths.min()) < 1:
+                raise ValueError("every length must be >= 1")
+            T = int(lengths.max())
+            frame_mask = lengths_to_mask(lengths, T)
 
-    def _sample(
-        self,
-        token_emb: torch.Tensor,
-        token_mask: torch.Tensor,
-        length: int | Sequence[int] | torch.Tensor,
-        steps: int | None,
-        guidance: float,
-        negative: tuple[torch.Tensor, torch.Tensor] | None,
-        prefix: torch.Tensor | None,
-        prefix_len: int | Sequence[int] | torch.Tensor | None,
-        target_frame: torch.Tensor | None,
-        generator: torch.Generator | None,
-        eta: float,
-    ) -> torch.Tensor:
-        B, dev = token_emb.shape[0], token_emb.device
-        F_ = self.cfg.feat_dim
-        lengths = torch.as_tensor(length, dtype=torch.long, device=dev).expand(B).clone()
-        if int(lengths.min()) < 1:
-            raise ValueError("every length must be >= 1")
-        T = int(lengths.max())
-        frame_mask = lengths_to_mask(lengths, T)
+            cond = self.conditioner(token_emb, token_mask)
+            base: TextCond | None = None
+            if negative is not None:
+                base = self.conditioner(negative[0].to(dev), negative[1].to(dev))
+            elif guidance != 1.0:
+                base = self.conditioner(token_emb, token_mask, drop=torch.ones(B, dtype=torch.bool, device=dev))
 
-        cond = self.conditioner(token_emb, token_mask)
-        base: TextCond | None = None
-        if negative is not None:
-            base = self.conditioner(negative[0].to(dev), negative[1].to(dev))
-        elif guidance != 1.0:
-            base = self.conditioner(token_emb, token_mask, drop=torch.ones(B, dtype=torch.bool, device=dev))
+            # known frames (prefix and terminal target)
+            known = torch.zeros(B, T, dtype=torch.bool, device=dev)
+            vals = torch.zeros(B, T, F_, dtype=token_emb.dtype, device=dev)
+            if prefix is not None:
+                P = prefix.shape[1]
+                plen = torch.as_tensor(P if prefix_len is None else prefix_len, dtype=torch.long, device=dev).expand(B)
+                if bool((plen > lengths).any()) or bool((plen > P).any()):
+                    raise ValueError("prefix_len must be <= length and <= prefix.shape[1]")
+                known[:, :P] = torch.arange(P, device=dev)[None] < plen[:, None]
+                vals[:, :P] = prefix.to(vals)[:, :T]
+            if target_frame is not None:
+                idx = torch.arange(B, device=dev)
+                known[idx, lengths - 1] = True
+                vals[idx, lengths - 1] = target_frame.to(vals)
+            has_known = bool(known.any())
+            kmask = known[..., None]
 
-        # known frames (prefix and terminal target)
-        known = torch.zeros(B, T, dtype=torch.bool, device=dev)
-        vals = torch.zeros(B, T, F_, dtype=token_emb.dtype, device=dev)
-        if prefix is not None:
-            P = prefix.shape[1]
-            plen = torch.as_tensor(P if prefix_len is None else prefix_len, dtype=torch.long, device=dev).expand(B)
-            if bool((plen > lengths).any()) or bool((plen > P).any()):
-                raise ValueError("prefix_len must be <= length and <= prefix.shape[1]")
-            known[:, :P] = torch.arange(P, device=dev)[None] < plen[:, None]
-            vals[:, :P] = prefix.to(vals)[:, :T]
-        if target_frame is not None:
-            idx = torch.arange(B, device=dev)
-            known[idx, lengths - 1] = True
-            vals[idx, lengths - 1] = target_frame.to(vals)
-        has_known = bool(known.any())
-        kmask = known[..., None]
-
-        S = self.schedule
-        ts = torch.arange(S.T - 1, -1, -1) if steps is None else S.ddim_timesteps(steps)
-        x = randn((B, T, F_), vals, generator)
-        for i, t_int in enumerate(ts.tolist()):
-            t = torch.full((B,), t_int, dtype=torch.long, device=dev)
-            if has_known:  # x_t on known frames = q_sample(known, t)
-                x = torch.where(kmask, S.q_sample(vals, t, randn(x.shape, x, generator)), x)
-            x0 = self.predict_x0(x, t, frame_mask, cond, base, guidance)
-            if has_known:
-                x0 = torch.where(kmask, vals, x0)
-            if steps is None:
-                x = S.ddpm_step(x, t, x0, generator)
-            else:
-                t_prev = int(ts[i + 1]) if i + 1 < len(ts) else -1
-                x = S.ddim_step(x, t, torch.full_like(t, t_prev), x0, eta, generator)
-        x = torch.where(kmask, vals, x)
-        return x * frame_mask[..., None].to(x.dtype)
+            S = self.schedule
+            ts = torch.arange(S.T - 1, -1, -1) if steps is None else S.ddim_timesteps(steps)
+            x = randn((B, T, F_), vals, generator)
+            for i, t_int in enumerate(ts.tolist()):
+                t = torch.full((B,), t_int, dtype=torch.long, device=dev)
+                if has_known:  # x_t on known frames = q_sample(known, t)
+                    x = torch.where(kmask, S.q_sample(vals, t, randn(x.shape, x, generator)), x)
+                x0 = self.predict_x0(x, t, frame_mask, cond, base, guidance)
+                if has_known:
+                    x0 = torch.where(kmask, vals, x0)
+                if steps is None:
+                    x = S.ddpm_step(x, t, x0, generator)
+                else:
+                    t_prev = int(ts[i + 1]) if i + 1 < len(ts) else -1
+                    x = S.ddim_step(x, t, torch.full_like(t, t_prev), x0, eta, generator)
+            x = torch.where(kmask, vals, x)
+            return x * frame_mask[..., None].to(x.dtype)

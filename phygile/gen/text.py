@@ -66,15 +66,17 @@ class TextConditioner(nn.Module):
     def forward(self, token_emb: torch.Tensor, token_mask: torch.Tensor, drop: torch.Tensor | None = None) -> TextCond:
         """token_emb (B, N, enc_dim), token_mask (B, N) bool, drop (B,) bool or None → :class:`TextCond`."""
         token_emb, token_mask = token_emb[:, : self.max_tokens], token_mask[:, : self.max_tokens].bool()
-        if token_emb.shape[1] == 0:  # no tokens at all: one padding token keeps the pooling defined
-            token_emb, token_mask = pad_tokens(token_emb, token_mask, 1)
-        B, N, _ = token_emb.shape
         dropped = ~token_mask.any(dim=1)
         if drop is not None:
             dropped = dropped | drop.to(device=token_emb.device, dtype=torch.bool)
         keep = ~dropped
-        token_emb = token_emb * keep[:, None, None].to(token_emb.dtype)  # "text embedding zeroed"
         token_mask = token_mask & keep[:, None]
+        # Drop trailing columns that are padding in every row (exact: padded tokens have no effect —
+        # the TP-MoE cost grows linearly with N). At least one column keeps the pooling defined.
+        n_eff = int(torch.nonzero(token_mask.any(dim=0)).max()) + 1 if bool(token_mask.any()) else 1
+        token_emb, token_mask = pad_tokens(token_emb[:, :n_eff], token_mask[:, :n_eff], n_eff)
+        token_emb = token_emb * keep[:, None, None].to(token_emb.dtype)  # "text embedding zeroed"
+        B, N, _ = token_emb.shape
 
         h = self.proj(token_emb)  # (B, N, d)
         # Attention pooling. Dropped rows attend over all (identical, zero-input) tokens, so the

@@ -24,7 +24,12 @@ implementations (B batch, T frames, N tokens, K experts, d model width, h expert
 
 ``impl="auto"`` picks the cheaper by those counts. mixed − basis ∝ N·K·d + T·(d(N − K) − N·K), so
 ``basis`` wins whenever d(N − K) > N·K (e.g. per B·h, T=120, N=32, K=12, d=128: mixed 540k vs basis
-230k); ``mixed`` only wins for prompts shorter than K tokens with long sequences. :func:`naive_reference` is the per-token loop used by the tests.
+230k); ``mixed`` only wins for prompts shorter than K tokens with long sequences. Either way the
+per-(frame, token) hidden dominates training memory: pre-activation and GELU output, 2·B·T·N·h floats
+per layer are kept for backward (small config, B=32, T=120, N=32: ≈250 MB per layer).
+
+The load-balance loss uses the dense softmax probabilities (before any top-k truncation).
+:func:`naive_reference` is the explicit per-token loop used by the tests.
 """
 
 from __future__ import annotations
@@ -136,24 +141,23 @@ class TPMoE(nn.Module):
         else:
             dx = self._basis(x, w, m)
         tm = token_mask.to(probs.dtype)
-        n_valid = tm.sum().clamp(min=1.0)
-        denom = (
-            (tm[:, None, :] * (1.0 if frame_mask is None else frame_mask[:, :, None].to(tm.dtype))).sum().clamp(min=1.0)
-        )
+        fm = torch.ones_like(x[..., 0]) if frame_mask is None else frame_mask.to(tm.dtype)
+        n_valid, n_pairs = tm.sum().clamp(min=1.0), (fm[:, :, None] * tm[:, None, :]).sum().clamp(min=1.0)
         aux = {
             "lb_loss": load_balance_loss(probs, token_mask),
             "p_bar": ((probs * tm[..., None]).sum(dim=(0, 1)) / n_valid).detach(),
-            "mask_mean": (m.sum() / denom).detach(),
+            "mask_mean": (m.sum() / n_pairs).detach(),
         }
         return dx, aux
 
     def _basis(self, x: torch.Tensor, w: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         B, T, _ = x.shape
-        P = (x @ self.w1.permute(1, 0, 2).reshape(self.d, self.K * self.h)).view(B, T, self.K, self.h)
-        pre = torch.einsum("bnk,btkh->btnh", w, P) + (w @ self.b1)[:, None]  # W1(i) x_t + b1(i)
-        H = F.gelu(pre)  # (B, T, N, h)
+        P = (x @ self.w1.permute(1, 0, 2).reshape(self.d, self.K * self.h)).view(B, T, self.K, self.h)  # x W1_k
+        pre = w[:, None] @ P  # (B, T, N, h): Σ_k ω_ik (x_t W1_k) = x_t W1(i)
+        pre += (w @ self.b1)[:, None]  # + b1(i)
+        H = F.gelu(pre)
         mw = m[..., None] * w[:, None]  # (B, T, N, K): M_ti ω_ik
-        Z = torch.einsum("btnk,btnh->btkh", mw, H)  # Σ_i M_ti ω_ik H_ti
+        Z = mw.transpose(-1, -2) @ H  # (B, T, K, h): Σ_i M_ti ω_ik H_ti
         out = Z.reshape(B, T, self.K * self.h) @ self.w2.reshape(self.K * self.h, self.d)
         return out + (m @ w) @ self.b2  # Σ_i M_ti b2(i)
 

@@ -1,0 +1,175 @@
+"""Stage ``train_diffusion``: train the text-to-motion generator on the 262-D feature dataset.
+
+AdamW with linear warm-up, gradient clipping, ASFO-weighted sampling with rarity mirroring
+(:mod:`phygile.gen.data`), checkpoints every ``ckpt_every`` steps (model, optimizer, step, RNG state) from
+which a killed run resumes with no lost step beyond the last checkpoint, dvclive curves, and a final
+``generator.pt`` (state dict, loaded with ``weights_only=True``) + ``generator.json`` (configs, encoder,
+feature stats) that :mod:`phygile.gen.inference` reads.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from phygile.core.checkpoint import config_signature, load_checkpoint, restore_rng, rng_state, save_checkpoint
+from phygile.core.io import atomic_path, write_json
+from phygile.core.params import from_params
+from phygile.core.text_encoder import cached_encoder
+from phygile.features.stats import FeatureStats
+from phygile.gen.config import GenConfig
+from phygile.gen.data import MotionTextData
+from phygile.gen.sampler import Generator
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 2e-4
+    weight_decay: float = 0.0
+    warmup: int = 100
+    grad_clip: float = 1.0
+    max_frames: int = 120  # 4 s at 30 fps
+    min_frames: int = 16
+    mirror: bool = True  # ASFO rarity mirroring
+    ckpt_every: int = 500
+    log_every: int = 50
+    val_every: int = 500
+    seed: int = 0
+    threads: int = 2
+    encoder: str | None = None  # null = bundled MiniLM
+
+    @classmethod
+    def from_params(cls, p: dict[str, Any] | None) -> TrainConfig:
+        return from_params(cls, p, "train_diffusion")
+
+
+@dataclass
+class Paths:
+    features: Path
+    motions: Path
+    stats: Path
+    asfo: Path | None
+    difficulty: Path | None
+    out: Path
+    live: Path | None = None
+
+
+def _lr(step: int, cfg: TrainConfig) -> float:
+    return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
+
+
+@torch.no_grad()
+def _val_loss(model: Generator, batch: dict[str, torch.Tensor], seed: int) -> float:
+    """x0 MSE on a fixed validation batch, with timesteps/noise from a freshly seeded generator."""
+    model.eval()
+    g = torch.Generator().manual_seed(seed)
+    _, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"], g)
+    model.train()
+    return logs["x0_mse"]
+
+
+def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) and write ``generator.pt`` / ``generator.json`` into ``paths.out``."""
+    torch.set_num_threads(tcfg.threads)
+    torch.manual_seed(tcfg.seed)
+    rng = np.random.default_rng(tcfg.seed)
+    stats = FeatureStats.load(paths.stats)
+    encoder = cached_encoder(tcfg.encoder)
+    if encoder.dim != gcfg.enc_dim:
+        raise ValueError(f"text encoder hidden size {encoder.dim} != train_diffusion.model.enc_dim {gcfg.enc_dim}")
+    data = MotionTextData(paths.features, "train", paths.motions, stats, encoder, paths.asfo, paths.difficulty,
+                          tcfg.min_frames, tcfg.mirror)
+    try:
+        val = MotionTextData(paths.features, "val", paths.motions, stats, encoder, None, paths.difficulty,
+                             tcfg.min_frames, mirror=False)
+        val_batch = val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
+    except ValueError:
+        val_batch = None
+    model = Generator(gcfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    sig = config_signature(tcfg, gcfg)
+    paths.out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = paths.out / "ckpt.pt"
+    start = 0
+    state = load_checkpoint(ckpt_path, sig)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        restore_rng(rng, state["numpy_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        start = int(state["step"])
+    live = _live(paths.live, resume=start > 0)
+    model.train()
+    logs: dict[str, float] = {}
+    history: list[dict[str, float]] = []
+    val_loss = math.nan
+    bar = tqdm(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
+               disable=not progress, initial=start, total=tcfg.steps)
+    for step in bar:
+        batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
+        for group in opt.param_groups:
+            group["lr"] = _lr(step, tcfg)
+        loss, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        opt.step()
+        done = step + 1
+        if val_batch is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
+            val_loss = _val_loss(model, val_batch, tcfg.seed)
+        if done % tcfg.log_every == 0 or done == tcfg.steps:
+            row = {**logs, "val_x0_mse": val_loss, "lr": _lr(step, tcfg)}
+            history.append({"step": done, **row})
+            bar.set_postfix(loss=f"{logs['loss']:.4f}", val=f"{val_loss:.4f}")
+            if live is not None:
+                live.step = done
+                for k, v in row.items():
+                    if not math.isnan(v):
+                        live.log_metric(f"train_diffusion/{k}", v)
+        if done % tcfg.ckpt_every == 0 or done == tcfg.steps:
+            save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
+                                        "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
+                                        "torch_rng": torch.get_rng_state()})
+    if live is not None:
+        live.end()
+    save_generator(paths.out, model, gcfg, tcfg, paths.stats)
+    return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
+            "final_loss": logs.get("loss", math.nan), "final_x0_mse": logs.get("x0_mse", math.nan),
+            "val_x0_mse": val_loss, "parameters": sum(p.numel() for p in model.parameters()),
+            "moe_enabled": gcfg.moe_enabled}
+
+
+def _live(path: Path | None, resume: bool) -> Any:
+    if path is None:
+        return None
+    from dvclive import Live
+
+    return Live(dir=str(path), resume=resume, save_dvc_exp=False, dvcyaml=None)
+
+
+def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path) -> None:
+    with atomic_path(out / "generator.pt") as tmp:
+        torch.save(model.state_dict(), tmp)
+    with atomic_path(out / "feature_stats.json") as tmp:
+        shutil.copyfile(stats, tmp)
+    write_json(out / "generator.json", {"model": asdict(gcfg), "train": asdict(tcfg), "format": "phygile-gen/1"})
+
+
+def load_generator(model_dir: str | Path) -> tuple[Generator, FeatureStats, dict[str, Any]]:
+    """(model in eval mode, its feature stats, its json) from a ``train_diffusion`` output folder."""
+    model_dir = Path(model_dir)
+    meta = json.loads((model_dir / "generator.json").read_text())
+    model = Generator(GenConfig(**meta["model"]))
+    model.load_state_dict(torch.load(model_dir / "generator.pt", map_location="cpu", weights_only=True))
+    model.eval()
+    return model, FeatureStats.load(model_dir / "feature_stats.json"), meta

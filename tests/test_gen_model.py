@@ -1,0 +1,391 @@
+"""Text-to-motion generator (phygile.gen): shapes, masking, CFG, TP-MoE exactness, schedule, sampling."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from phygile.gen import (
+    PAPER,
+    CosineSchedule,
+    Denoiser,
+    GenConfig,
+    Generator,
+    TextCond,
+    TPMoE,
+    cfg_combine,
+    load_balance_loss,
+    naive_reference,
+    route,
+    spatial_mask,
+    timestep_embedding,
+)
+
+FEAT = 262
+ENC = 16
+
+
+def tiny_cfg(**kw) -> GenConfig:
+    base = dict(
+        d_model=32,
+        n_layers=2,
+        n_heads=4,
+        ffn_dim=64,
+        dropout=0.1,
+        enc_dim=ENC,
+        max_frames=64,
+        moe_experts=4,
+        moe_hidden=24,
+        diffusion_steps=50,
+    )
+    base.update(kw)
+    return GenConfig(**base)
+
+
+def randomize(module: nn.Module, std: float = 0.1, seed: int = 0) -> nn.Module:
+    """Perturb every parameter (the zero-initialised adaLN/out layers would make tests trivial)."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * std)
+    return module
+
+
+def tokens(B: int, N: int, valid: list[int], seed: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    emb = torch.randn(B, N, ENC, generator=g)
+    mask = torch.arange(N)[None] < torch.tensor(valid)[:, None]
+    return emb, mask
+
+
+@pytest.fixture
+def gen() -> Generator:
+    torch.manual_seed(0)
+    return randomize(Generator(tiny_cfg())).eval()
+
+
+# --- config ---------------------------------------------------------------------------------------
+def test_config_params_and_paper() -> None:
+    cfg = GenConfig.from_params({"d_model": 64, "n_heads": 4, "moe_top_k": 2})
+    assert cfg.d_model == 64 and cfg.moe_top_k == 2 and cfg.feat_dim == FEAT
+    with pytest.raises(KeyError, match=r"train_diffusion\.model"):
+        GenConfig.from_params({"d_modell": 64})
+    with pytest.raises(ValueError):
+        GenConfig(moe_top_k=13)
+    p = GenConfig.paper(enc_dim=768)
+    assert (p.n_layers, p.d_model, p.ffn_dim, p.n_heads, p.moe_experts, p.moe_hidden) == (8, 512, 1024, 4, 12, 1024)
+    assert p.enc_dim == 768 and PAPER["dropout"] == 0.1
+    small = GenConfig()
+    assert (small.n_layers, small.d_model, small.ffn_dim, small.moe_hidden, small.moe_experts) == (4, 128, 256, 256, 12)
+
+
+# --- schedule -------------------------------------------------------------------------------------
+def test_cosine_schedule_sanity() -> None:
+    s = CosineSchedule(1000)
+    ab = s.alphas_cumprod
+    assert ab.shape == (1000,)
+    assert bool((ab[1:] < ab[:-1]).all())
+    assert ab[0] > 0.999 and ab[-1] < 1e-3
+    assert bool((s.betas > 0).all()) and bool((s.betas <= 0.999).all())
+    assert s.ddim_timesteps(5).tolist() == [999, 749, 500, 250, 0]
+    assert s.ddim_timesteps(1000).tolist() == list(range(999, -1, -1))
+
+    emb = timestep_embedding(torch.tensor([0, 7]), 10)
+    assert emb.shape == (2, 10)
+    assert torch.allclose(emb[0, :5], torch.ones(5)) and torch.allclose(emb[0, 5:], torch.zeros(5))
+
+
+def test_q_sample_and_steps_are_consistent() -> None:
+    """With the exact x0, a deterministic DDIM step maps q_sample(x0, t, ε) to q_sample(x0, t', ε)."""
+    s = CosineSchedule(100)
+    g = torch.Generator().manual_seed(0)
+    x0, eps = torch.randn(3, 4, 5, generator=g), torch.randn(3, 4, 5, generator=g)
+    t, tp = torch.tensor([90, 50, 10]), torch.tensor([60, 20, -1])
+    x_t = s.q_sample(x0, t, eps)
+    assert torch.allclose(s.predict_eps(x_t, t, x0), eps, atol=1e-4)
+    x_prev = s.ddim_step(x_t, t, tp, x0)
+    expect = torch.where(tp[:, None, None] >= 0, s.q_sample(x0, tp.clamp(min=0), eps), x0)
+    assert torch.allclose(x_prev, expect, atol=1e-4)
+    # DDPM at t = 0 returns the predicted x0 (no noise)
+    z = s.ddpm_step(x_t, torch.zeros(3, dtype=torch.long), x0, g)
+    assert torch.allclose(z, x0, atol=1e-5)
+    # masked x0 loss ignores padded frames
+    mask = torch.tensor([[1, 1, 0, 0]] * 3, dtype=torch.bool)
+    bad = x0.clone()
+    bad[:, 2:] += 100.0
+    assert float(s.x0_loss(x0, bad, mask)) == 0.0 and float(s.x0_loss(x0, bad)) > 0
+
+
+# --- TP-MoE ---------------------------------------------------------------------------------------
+def _moe_inputs(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    B, T, N, d, E = 2, 5, 4, 8, 7
+    x = torch.randn(B, T, d, generator=g, dtype=torch.float64)
+    c = torch.randn(B, N, E, generator=g, dtype=torch.float64)
+    attn = torch.randn(B, T, N, generator=g, dtype=torch.float64).softmax(-1) * 0.8
+    token_mask = torch.tensor([[1, 1, 1, 0], [1, 1, 1, 1]], dtype=torch.bool)  # a padded token
+    frame_mask = torch.tensor([[1, 1, 1, 1, 0], [1] * 5], dtype=torch.bool)
+    return x, c, token_mask, attn, frame_mask
+
+
+@pytest.mark.parametrize("impl", ["basis", "mixed"])
+@pytest.mark.parametrize("top_k", [None, 2])
+def test_tpmoe_matches_naive_reference(impl: str, top_k: int | None) -> None:
+    torch.manual_seed(0)
+    moe = TPMoE(8, 7, num_experts=3, hidden=6, top_k=top_k, impl=impl).double()
+    x, c, tmask, attn, fmask = _moe_inputs()
+    dx, aux = moe(x, c, tmask, attn, fmask)
+    ref = naive_reference(moe, x, c, tmask, attn, fmask)
+    assert dx.shape == x.shape
+    torch.testing.assert_close(dx, ref, rtol=1e-5, atol=1e-10)
+    assert aux["lb_loss"].ndim == 0 and aux["p_bar"].shape == (3,)
+
+    # mixing expert *outputs* instead of parameters is a different function (GELU): the test can fail
+    w, _ = route(moe.gate(c), top_k)
+    m = spatial_mask(attn, tmask, fmask, moe.gamma, moe.beta)
+    outs = torch.stack([F.gelu(x @ moe.w1[k] + moe.b1[k]) @ moe.w2[k] + moe.b2[k] for k in range(3)], dim=2)
+    out_mix = torch.einsum("btn,bnk,btkd->btd", m, w, outs)
+    assert not torch.allclose(out_mix, ref, rtol=1e-3)
+
+
+def test_tpmoe_padded_token_has_no_effect() -> None:
+    torch.manual_seed(0)
+    moe = TPMoE(8, 7, num_experts=3, hidden=6).double()
+    x, c, tmask, attn, fmask = _moe_inputs()
+    c2, attn2 = c.clone(), attn.clone()
+    c2[0, 3] = 50.0  # garbage at the padded token
+    attn2[0, :, 3] = 0.9
+    torch.testing.assert_close(moe(x, c, tmask, attn, fmask)[0], moe(x, c2, tmask, attn2, fmask)[0])
+    lb1, lb2 = (float(moe(x, e, tmask, a, fmask)[1]["lb_loss"].detach()) for e, a in ((c, attn), (c2, attn2)))
+    assert lb1 == pytest.approx(lb2) and lb1 > 0
+
+
+def test_route_top_k_renormalises() -> None:
+    logits = torch.tensor([[0.0, 1.0, 2.0, 3.0]])
+    w, p = route(logits, top_k=2)
+    assert torch.allclose(p, logits.softmax(-1))
+    assert w[0, 0] == 0 and w[0, 1] == 0 and torch.allclose(w.sum(-1), torch.ones(1))
+    assert torch.allclose(w[0, 3] / w[0, 2], torch.tensor(math.e))
+
+
+def test_spatial_mask_formula() -> None:
+    A = torch.tensor([[[0.8, 0.1], [0.2, 0.1], [0.05, 0.4]]])  # (B=1, T=3, N=2)
+    sig = lambda z: 1.0 / (1.0 + math.exp(-z))  # noqa: E731
+    M = spatial_mask(A, gamma=24.0, beta=0.25)
+    # column maxima 0.8 and 0.4 → thresholds 0.2 and 0.1
+    expect = [[sig(24 * 0.6), sig(0.0)], [sig(0.0), sig(0.0)], [sig(24 * -0.15), sig(24 * 0.3)]]
+    torch.testing.assert_close(M, torch.tensor([expect]))
+    # max over valid frames only; padded frame / token rows are zero
+    fm = torch.tensor([[False, True, True]])
+    tm = torch.tensor([[True, False]])
+    M2 = spatial_mask(A, tm, fm, gamma=24.0, beta=0.25)
+    expect2 = [[0.0, 0.0], [sig(24 * (0.2 - 0.05)), 0.0], [sig(24 * (0.05 - 0.05)), 0.0]]
+    torch.testing.assert_close(M2, torch.tensor([expect2]))
+
+
+def test_load_balance_loss() -> None:
+    K = 6
+    uniform = torch.full((3, 5, K), 1.0 / K)
+    assert float(load_balance_loss(uniform)) == pytest.approx(0.0, abs=1e-12)
+    collapsed = F.one_hot(torch.zeros(3, 5, dtype=torch.long), K).float()
+    assert float(load_balance_loss(collapsed)) == pytest.approx(K - 1)  # K((1−1/K)² + (K−1)/K²)
+    mixed = uniform.clone()
+    mixed[:, 4] = collapsed[:, 4]
+    mask = torch.ones(3, 5, dtype=torch.bool)
+    mask[:, 4] = False  # the collapsed tokens are padding
+    assert float(load_balance_loss(mixed, mask)) == pytest.approx(0.0, abs=1e-12)
+    assert float(load_balance_loss(mixed)) > 0
+    assert float(load_balance_loss(collapsed, torch.zeros(3, 5, dtype=torch.bool))) == 0.0
+
+
+# --- denoiser -------------------------------------------------------------------------------------
+def _denoise_inputs(gen: Generator, lengths: list[int], valid: list[int], N: int = 6, seed: int = 3):
+    g = torch.Generator().manual_seed(seed)
+    B, T = len(lengths), max(lengths)
+    x_t = torch.randn(B, T, FEAT, generator=g)
+    fm = torch.arange(T)[None] < torch.tensor(lengths)[:, None]
+    t = torch.tensor([5, 40][:B])
+    emb, tm = tokens(B, N, valid, seed)
+    return x_t, t, fm, emb, tm
+
+
+def test_output_shapes(gen: Generator) -> None:
+    x_t, t, fm, emb, tm = _denoise_inputs(gen, [12, 8], [4, 6])
+    cond = gen.conditioner(emb, tm)
+    assert isinstance(cond, TextCond)
+    assert (
+        cond.memory.shape == (2, 1 + 6, 32) and cond.memory_mask.shape == (2, 7) and bool(cond.memory_mask[:, 0].all())
+    )
+    x0, aux = gen.denoise(x_t, t, cond, fm)
+    assert x0.shape == (2, 12, FEAT)
+    assert aux["lb_loss"].ndim == 0 and aux["p_bar"].shape == (2, 4) and aux["mask_mean"].shape == (2,)
+    assert bool((x0[1, 8:] == 0).all())  # padded frames zeroed
+    # without TP-MoE
+    d = randomize(Denoiser(tiny_cfg(moe_enabled=False))).eval()
+    y, a = d(x_t, t, cond.memory, cond.memory_mask, cond.token_emb, cond.token_mask, fm)
+    assert y.shape == x0.shape and float(a["lb_loss"]) == 0.0
+    # sinusoidal positions allow any length
+    d2 = randomize(Denoiser(tiny_cfg(pos_encoding="sinusoidal", max_frames=4))).eval()
+    assert d2(x_t, t, cond.memory, cond.memory_mask, cond.token_emb, cond.token_mask, fm)[0].shape == x0.shape
+
+
+def test_padding_frames_do_not_affect_valid_frames(gen: Generator) -> None:
+    x_t, t, fm, emb, tm = _denoise_inputs(gen, [12, 7], [4, 6])
+    cond = gen.conditioner(emb, tm)
+    with torch.no_grad():
+        y1, a1 = gen.denoise(x_t, t, cond, fm)
+        x2 = x_t.clone()
+        x2[1, 7:] = 1e3 * torch.randn(5, FEAT)
+        y2, a2 = gen.denoise(x2, t, cond, fm)
+    torch.testing.assert_close(y1[fm], y2[fm], rtol=1e-5, atol=1e-5)
+    assert float(a1["lb_loss"]) == pytest.approx(float(a2["lb_loss"]))
+    # and the test can fail: without the mask the padded frames do leak
+    with torch.no_grad():
+        y3, _ = gen.denoise(x2, t, cond, torch.ones_like(fm))
+    assert not torch.allclose(y1[1, :7], y3[1, :7], atol=1e-3)
+
+
+def test_padding_tokens_do_not_affect_output(gen: Generator) -> None:
+    x_t, t, fm, emb, tm = _denoise_inputs(gen, [10, 10], [3, 5], N=5)
+    emb2 = torch.cat([emb, torch.zeros(2, 4, ENC)], dim=1)
+    tm2 = torch.cat([tm, torch.zeros(2, 4, dtype=torch.bool)], dim=1)
+    emb2[~tm2] = 7.0 * torch.randn(int((~tm2).sum()), ENC)  # garbage in padded slots (incl. inside row 0)
+    with torch.no_grad():
+        y1, a1 = gen.denoise(x_t, t, gen.conditioner(emb, tm), fm)
+        y2, a2 = gen.denoise(x_t, t, gen.conditioner(emb2, tm2), fm)
+        # also at the denoiser level, with untrimmed padded memory
+        c = gen.conditioner(emb, tm)
+        mem = torch.cat([c.memory, torch.randn(2, 4, 32)], dim=1)
+        mm = torch.cat([c.memory_mask, torch.zeros(2, 4, dtype=torch.bool)], dim=1)
+        te = torch.cat([c.token_emb, torch.randn(2, 4, ENC)], dim=1)
+        tk = torch.cat([c.token_mask, torch.zeros(2, 4, dtype=torch.bool)], dim=1)
+        y3, _ = gen.denoiser(x_t, t, mem, mm, te, tk, fm)
+    torch.testing.assert_close(y1, y2, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(y1, y3, rtol=1e-5, atol=1e-5)
+    assert float(a1["lb_loss"]) == pytest.approx(float(a2["lb_loss"]), abs=1e-6)
+
+
+def test_dropped_text_is_prompt_independent(gen: Generator) -> None:
+    x_t, t, fm, emb, tm = _denoise_inputs(gen, [9, 9], [3, 6])
+    drop = torch.tensor([True, True])
+    c1 = gen.conditioner(emb, tm, drop)
+    c2 = gen.conditioner(torch.randn(2, 11, ENC), torch.ones(2, 11, dtype=torch.bool), drop)
+    assert not bool(c1.token_mask.any()) and bool(c1.memory_mask[:, 0].all())
+    torch.testing.assert_close(c1.memory[:, 0], c2.memory[:, 0], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(c1.memory[0, 0], c1.memory[1, 0], rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        torch.testing.assert_close(gen.denoise(x_t, t, c1, fm)[0], gen.denoise(x_t, t, c2, fm)[0], rtol=1e-5, atol=1e-5)
+
+
+# --- CFG --------------------------------------------------------------------------------------------
+class MockDenoiser(nn.Module):
+    """Output depends on the conditioning; records every call's batch size and token embeddings."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple[int, torch.Tensor]] = []
+
+    def forward(self, x_t, t, memory, memory_mask, token_emb, token_mask, frame_mask):
+        self.calls.append((x_t.shape[0], token_emb.clone()))
+        m = token_mask[..., None].float()
+        s = (token_emb * m).sum(dim=(1, 2)) + 0.3 * memory[:, 0].sum(-1)
+        return 0.5 * x_t + s[:, None, None] + 0.01 * t[:, None, None].float(), {"lb_loss": x_t.new_zeros(())}
+
+
+def test_cfg_and_negative_prompt_arithmetic(gen: Generator) -> None:
+    gen.denoiser = MockDenoiser()
+    x_t, t, fm, emb, tm = _denoise_inputs(gen, [6, 6], [3, 4])
+    neg_emb, neg_tm = tokens(2, 3, [2, 3], seed=9)
+    cond = gen.conditioner(emb, tm)
+    unc = gen.conditioner(emb, tm, drop=torch.ones(2, dtype=torch.bool))
+    neg = gen.conditioner(neg_emb, neg_tm)
+    p_c, p_u, p_n = (gen.denoise(x_t, t, c, fm)[0] for c in (cond, unc, neg))
+    assert not torch.allclose(p_c, p_u) and not torch.allclose(p_c, p_n)
+    s = 2.5
+    torch.testing.assert_close(gen.predict_x0(x_t, t, fm, cond, unc, s), p_u + s * (p_c - p_u))
+    torch.testing.assert_close(gen.predict_x0(x_t, t, fm, cond, neg, s), p_n + s * (p_c - p_n))
+    torch.testing.assert_close(gen.predict_x0(x_t, t, fm, cond, unc, 1.0), p_c)
+    torch.testing.assert_close(cfg_combine(p_c, p_u, 0.0), p_u)
+    # one batched forward per guided prediction
+    gen.denoiser.calls.clear()
+    gen.predict_x0(x_t, t, fm, cond, neg, s)
+    assert [c[0] for c in gen.denoiser.calls] == [4]
+
+    # sample(): with a negative prompt, the second half of the batch carries the negative tokens
+    gen.denoiser.calls.clear()
+    gen.sample(emb, tm, 6, steps=3, guidance=s, negative=(neg_emb, neg_tm), generator=torch.Generator().manual_seed(0))
+    assert [c[0] for c in gen.denoiser.calls] == [4, 4, 4]
+    n_neg = gen.denoiser.calls[0][1][2:]
+    torch.testing.assert_close(n_neg[:, :3][neg_tm], neg_emb[neg_tm])
+    gen.denoiser.calls.clear()
+    gen.sample(emb, tm, 6, steps=2, guidance=1.0)  # s = 1: conditional only
+    assert [c[0] for c in gen.denoiser.calls] == [2, 2]
+
+
+# --- sampling -------------------------------------------------------------------------------------
+def test_prefix_and_target_clamping_ddim(gen: Generator) -> None:
+    emb, tm = tokens(2, 5, [3, 5])
+    g = torch.Generator().manual_seed(0)
+    prefix = torch.randn(2, 5, FEAT, generator=g)
+    target = torch.randn(2, FEAT, generator=g)
+    lengths = [12, 9]
+    out = gen.sample(
+        emb, tm, lengths, steps=5, prefix=prefix, prefix_len=[3, 5], target_frame=target,
+        generator=torch.Generator().manual_seed(1),
+    )  # fmt: skip
+    assert out.shape == (2, 12, FEAT) and bool(torch.isfinite(out).all())
+    assert torch.equal(out[0, :3], prefix[0, :3]) and torch.equal(out[1, :5], prefix[1, :5])
+    assert torch.equal(out[0, 11], target[0]) and torch.equal(out[1, 8], target[1])
+    assert bool((out[1, 9:] == 0).all())
+    assert not torch.allclose(out[0, 3:5], prefix[0, 3:5])  # beyond prefix_len: generated
+    again = gen.sample(
+        emb, tm, lengths, steps=5, prefix=prefix, prefix_len=[3, 5], target_frame=target,
+        generator=torch.Generator().manual_seed(1),
+    )  # fmt: skip
+    assert torch.equal(out, again)  # deterministic given the generator
+    with pytest.raises(ValueError):
+        gen.sample(emb, tm, [4, 9], steps=2, prefix=prefix)  # prefix longer than a sequence
+
+
+def test_ddpm_sampling_runs_all_steps() -> None:
+    torch.manual_seed(0)
+    gen = randomize(Generator(tiny_cfg(diffusion_steps=8)))
+    gen.denoiser.calls = 0
+    hook = gen.denoiser.register_forward_hook(lambda *a: setattr(gen.denoiser, "calls", gen.denoiser.calls + 1))
+    emb, tm = tokens(2, 4, [2, 4])
+    prefix = torch.randn(2, 2, FEAT)
+    out = gen.sample(emb, tm, torch.tensor([7, 5]), steps=None, guidance=2.0, prefix=prefix)
+    hook.remove()
+    assert gen.denoiser.calls == 8 and gen.training  # mode restored
+    assert out.shape == (2, 7, FEAT) and torch.equal(out[:, :2], prefix)
+
+
+# --- training -------------------------------------------------------------------------------------
+def test_training_loss_and_overfit_smoke() -> None:
+    torch.manual_seed(0)
+    gen = Generator(tiny_cfg(dropout=0.0, cond_drop=0.0, diffusion_steps=100))
+    g = torch.Generator().manual_seed(0)
+    B, T = 4, 16
+    x0 = torch.randn(B, T, FEAT, generator=g) * 0.5 + torch.linspace(-1, 1, T)[None, :, None]
+    fm = torch.arange(T)[None] < torch.tensor([16, 12, 16, 10])[:, None]
+    emb, tm = tokens(B, 5, [3, 5, 4, 2])
+
+    loss, logs = gen.training_loss(x0, fm, emb, tm, drop=torch.Generator().manual_seed(5))
+    assert loss.ndim == 0 and set(logs) == {"loss", "x0_mse", "lb_loss", "drop_frac"}
+    loss.backward()
+    assert all(p.grad is not None for p in gen.parameters() if p.requires_grad)
+    gen.zero_grad()
+
+    opt = torch.optim.Adam(gen.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(50):  # fixed batch, fixed t / noise (same generator seed every step)
+        loss, logs = gen.training_loss(x0, fm, emb, tm, drop=torch.Generator().manual_seed(7))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(logs["x0_mse"])
+    assert losses[-1] < 0.5 * losses[0], losses[::10]
