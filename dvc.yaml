@@ -80,6 +80,34 @@ stages:
       - metrics/tag_frequency.csv:
           cache: false
 
+  train_diffusion:
+    foreach: [ours, no_tpmoe]   # the paper's "Ours" and "Ours w/o TP-MoE" (same budget)
+    do:
+      cmd: python stages/train_diffusion.py --variant ${item} --data data/processed --out models/gen/${item} --live metrics/train_diffusion/${item} --summary metrics/train_diffusion_${item}.json
+      deps:
+        - stages/train_diffusion.py
+        - data/processed/features
+        - data/processed/feature_stats.json
+        - data/processed/motions.parquet
+        - data/processed/asfo.parquet
+        - data/processed/difficulty.parquet
+        - phygile/gen
+        - phygile/core
+      params:
+        - train_diffusion
+      outs:
+        - models/gen/${item}:
+            persist: true     # keeps ckpt.pt so a killed run resumes (a checkpoint from other params is ignored)
+      metrics:
+        - metrics/train_diffusion_${item}.json:
+            cache: false
+        - metrics/train_diffusion/${item}/metrics.json:
+            cache: false
+      plots:
+        - metrics/train_diffusion/${item}/plots/metrics:
+            cache: false
+            x: step
+
 plots:
   - tag_frequency:
       template: bar_horizontal

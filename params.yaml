@@ -71,3 +71,37 @@ tags:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+
+train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
+  steps: 800
+  batch_size: 32
+  lr: 3.0e-4
+  weight_decay: 0.0
+  warmup: 100
+  grad_clip: 1.0
+  max_frames: 90          # training windows: 3 s at 30 fps
+  min_frames: 16
+  mirror: true            # ASFO rarity-dependent mirroring (p_mir from the tags stage)
+  ckpt_every: 200
+  log_every: 20
+  val_every: 100
+  seed: 0
+  threads: 2
+  encoder: null           # null = bundled MiniLM; a local HF folder (e.g. DistilBERT) needs model.enc_dim 768
+  model:
+    d_model: 128
+    n_layers: 4
+    n_heads: 4
+    ffn_dim: 256
+    dropout: 0.1
+    enc_dim: 384
+    moe_enabled: true
+    moe_experts: 12       # K
+    moe_hidden: 64        # paper: 1024
+    moe_top_k: null       # null = dense routing; the paper finds k ~ 6 best
+    moe_gamma: 24.0
+    moe_beta: 0.25
+    lb_weight: 0.01
+    cond_drop: 0.1
+    diffusion_steps: 1000
+    max_frames: 300

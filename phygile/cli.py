@@ -88,6 +88,66 @@ def cmd_tags(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_diffusion(args: argparse.Namespace) -> int:
+    from phygile.gen.config import GenConfig
+    from phygile.gen.train import Paths, TrainConfig, train_generator
+
+    params = load_params(args.params)
+    p = dict(section(params, "train_diffusion"))
+    model_p = dict(p.pop("model", {}) or {})
+    if args.variant == "no_tpmoe":
+        model_p["moe_enabled"] = False  # the paper's ablation "Ours w/o TP-MoE", same budget
+    elif args.variant != "ours":
+        raise SystemExit(f"unknown variant {args.variant!r} (ours | no_tpmoe)")
+    d = Path(args.data)
+    paths = Paths(features=d / "features", motions=d / "motions.parquet", stats=d / "feature_stats.json",
+                  asfo=d / "asfo.parquet", difficulty=d / "difficulty.parquet", out=Path(args.out),
+                  live=Path(args.live) if args.live else None)
+    summary = train_generator(TrainConfig.from_params(p), GenConfig.from_params(model_p), paths)
+    write_json(args.summary or Path(args.out) / "summary.json", summary)
+    print(f"train_diffusion[{args.variant}]: {summary}")
+    return 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    if args.render:
+        from phygile.core.gl import select_gl_backend
+
+        select_gl_backend()  # before mujoco is imported
+    import numpy as np
+
+    from phygile.data.formats import write_mjlab_csv
+    from phygile.data.ingest import resample
+    from phygile.gen.inference import TextToMotion
+
+    params = load_params(args.params) if (args.params or Path("params.yaml").exists()) else {}
+    t2m = TextToMotion(args.model)
+    length = round(args.seconds * t2m.fps) + 1
+    feats = t2m.generate([args.text], length, negative=args.negative, guidance=args.guidance,
+                         steps=None if args.steps == 0 else args.steps, seed=args.seed)[0]
+    robot = _robot(params)
+    clip = t2m.to_clip(robot, feats, Path(args.out).stem, args.text)
+    out = resample(clip, args.fps)
+    write_mjlab_csv(args.out, out)
+    from phygile.core.io import atomic_path
+
+    with atomic_path(Path(args.out).with_suffix(".npz")) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, features=feats.astype(np.float32), fps=np.float64(t2m.fps), text=np.str_(args.text))
+    print(f"generate: {out.num_frames} frames at {args.fps:g} fps -> {args.out} (+ .npz features)")
+    if args.render:
+        from phygile.robot.render import RenderUnavailable, render_frames, write_animation
+
+        try:
+            every = max(1, round(args.fps / 25))
+            write_animation(render_frames(robot, out.qpos, every=every), args.render, args.fps / every)
+        except RenderUnavailable as e:
+            print(f"generate: cannot render: {e}", file=sys.stderr)
+            return 3
+        print(f"generate: rendered -> {args.render}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="phygile", description=__doc__)
     p.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
@@ -123,6 +183,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--stats", default="data/processed/tag_stats.json")
     s.add_argument("--plot", default="metrics/tag_frequency.csv")
     s.set_defaults(func=cmd_tags)
+
+    s = sub.add_parser("train-diffusion", help="train the text-to-motion generator (TP-MoE or the ablation)")
+    s.add_argument("--variant", default="ours", help="ours (TP-MoE) | no_tpmoe (ablation, same budget)")
+    s.add_argument("--data", default="data/processed", help="folder with features/, motions.parquet, asfo, labels")
+    s.add_argument("--out", default="models/gen/ours")
+    s.add_argument("--live", default=None, help="dvclive folder for curves")
+    s.add_argument("--summary", default=None, help="summary metrics JSON")
+    s.set_defaults(func=cmd_train_diffusion)
+
+    s = sub.add_parser("generate", help="text -> G1 motion (mjlab CSV + .npz features), optionally rendered")
+    s.add_argument("text")
+    s.add_argument("--model", default="models/gen/ours", help="a train_diffusion output folder")
+    s.add_argument("--seconds", type=float, default=4.0)
+    s.add_argument("--negative", default=None, help="negative prompt, e.g. 'no walking'")
+    s.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale s")
+    s.add_argument("--steps", type=int, default=20, help="DDIM steps; 0 = full DDPM over all T steps")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--fps", type=float, default=50.0, help="frame rate of the written CSV")
+    s.add_argument("--out", required=True, help="mjlab 36-column CSV path")
+    s.add_argument("--render", default=None, help="also render to .gif (or .mp4 with imageio-ffmpeg)")
+    s.set_defaults(func=cmd_generate)
     return p
 
 

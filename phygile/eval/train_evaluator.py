@@ -55,14 +55,14 @@ class TrainEvaluatorConfig:
     """``params.yaml: evaluator`` (the architecture under ``model``). Defaults train in < 2 min on 2 CPU cores."""
 
     model: EvaluatorConfig = field(default_factory=EvaluatorConfig)
-    steps: int = 1200
+    steps: int = 300
     batch_size: int = 64
     lr: float = 5e-4
     weight_decay: float = 0.01
-    warmup_steps: int = 100
+    warmup_steps: int = 50
     grad_clip: float = 1.0
     min_frames: int = 45  # shortest training window (frames)
-    ckpt_every: int = 200
+    ckpt_every: int = 100
     log_every: int = 50
     eval_repeats: int = 10  # caption draws averaged in the reported R-precision
     r_batch: int = 32  # HumanML3D R-precision batch

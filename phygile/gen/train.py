@@ -24,6 +24,7 @@ from phygile.core.checkpoint import config_signature, load_checkpoint, restore_r
 from phygile.core.io import atomic_path, write_json
 from phygile.core.params import from_params
 from phygile.core.text_encoder import cached_encoder
+from phygile.features.dataset import load_clips
 from phygile.features.stats import FeatureStats
 from phygile.gen.config import GenConfig
 from phygile.gen.data import MotionTextData
@@ -142,7 +143,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                                         "torch_rng": torch.get_rng_state()})
     if live is not None:
         live.end()
-    save_generator(paths.out, model, gcfg, tcfg, paths.stats)
+    fps = float(load_clips(paths.features)["fps"].iloc[0])
+    save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
     return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
             "final_loss": logs.get("loss", math.nan), "final_x0_mse": logs.get("x0_mse", math.nan),
             "val_x0_mse": val_loss, "parameters": sum(p.numel() for p in model.parameters()),
@@ -157,12 +159,13 @@ def _live(path: Path | None, resume: bool) -> Any:
     return Live(dir=str(path), resume=resume, save_dvc_exp=False, dvcyaml=None)
 
 
-def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path) -> None:
+def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path, fps: float) -> None:
     with atomic_path(out / "generator.pt") as tmp:
         torch.save(model.state_dict(), tmp)
     with atomic_path(out / "feature_stats.json") as tmp:
         shutil.copyfile(stats, tmp)
-    write_json(out / "generator.json", {"model": asdict(gcfg), "train": asdict(tcfg), "format": "phygile-gen/1"})
+    write_json(out / "generator.json",
+               {"model": asdict(gcfg), "train": asdict(tcfg), "fps": fps, "format": "phygile-gen/1"})
 
 
 def load_generator(model_dir: str | Path) -> tuple[Generator, FeatureStats, dict[str, Any]]:
