@@ -77,3 +77,48 @@ def test_rerun_is_byte_identical(run_dir, tmp_path):
     for name in ("train.parquet", "clips.parquet"):
         assert (tmp_path / "f" / name).read_bytes() == (run_dir / "features" / name).read_bytes()
     assert (tmp_path / "s.json").read_bytes() == (run_dir / "stats.json").read_bytes()
+
+
+TINY = {"d_model": 32, "n_layers": 1, "n_heads": 2, "ffn_dim": 64, "moe_hidden": 16, "moe_experts": 4,
+        "max_frames": 120, "diffusion_steps": 50}
+
+
+def _train(run_dir, out, steps, **kw):
+    from phygile.gen.config import GenConfig
+    from phygile.gen.train import Paths, TrainConfig, train_generator
+
+    d = run_dir
+    paths = Paths(d / "features", d / "motions.parquet", d / "stats.json", d / "asfo.parquet",
+                  d / "difficulty.parquet", out)
+    tcfg = TrainConfig(steps=steps, batch_size=4, max_frames=30, ckpt_every=3, log_every=1, val_every=3, warmup=2,
+                       threads=1, **kw)
+    return train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
+
+
+def test_generator_training_resumes_exactly(run_dir, tmp_path):
+    import torch
+
+    full = _train(run_dir, tmp_path / "full", 6)
+    _train(run_dir, tmp_path / "resumed", 3)  # "killed" after its step-3 checkpoint
+    (tmp_path / "resumed" / "generator.pt").unlink()
+    again = _train(run_dir, tmp_path / "resumed", 6)
+    assert again["resumed_from"] == 3 and full["resumed_from"] == 0
+    a = torch.load(tmp_path / "full" / "generator.pt", weights_only=True)
+    b = torch.load(tmp_path / "resumed" / "generator.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # a checkpoint made with other params is not resumed
+    assert _train(run_dir, tmp_path / "resumed", 4, lr=1e-3)["resumed_from"] == 0
+
+
+def test_generate_command_writes_robot_motion(run_dir, tmp_path):
+    _train(run_dir, tmp_path / "gen", 2)
+    out = tmp_path / "wave.csv"
+    rc = main(["--params", str(run_dir / "params.yaml"), "generate", "a person waves the right hand", "--model",
+               str(tmp_path / "gen"), "--seconds", "1.0", "--steps", "3", "--negative", "no walking", "--fps", "50",
+               "--out", str(out)])
+    assert rc == 0
+    rows = np.loadtxt(out, delimiter=",")
+    assert rows.shape == (51, 36) and np.all(np.isfinite(rows))
+    np.testing.assert_allclose(np.linalg.norm(rows[:, 3:7], axis=1), 1.0, atol=1e-6)  # xyzw unit quaternions
+    npz = np.load(out.with_suffix(".npz"))
+    assert npz["features"].shape == (31, 262) and float(npz["fps"]) == 30.0

@@ -54,6 +54,9 @@ class TrainConfig:
         return from_params(cls, p, "train_diffusion")
 
 
+RESUMABLE_FIELDS = ("steps", "ckpt_every", "log_every", "val_every")
+
+
 @dataclass
 class Paths:
     features: Path
@@ -98,7 +101,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         val_batch = None
     model = Generator(gcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    sig = config_signature(tcfg, gcfg)
+    # what shapes the optimisation trajectory; the step budget and logging cadence may change on resume
+    sig = config_signature({k: v for k, v in asdict(tcfg).items() if k not in RESUMABLE_FIELDS}, gcfg)
     paths.out.mkdir(parents=True, exist_ok=True)
     ckpt_path = paths.out / "ckpt.pt"
     start = 0
