@@ -108,6 +108,51 @@ stages:
             cache: false
             x: step
 
+  train_evaluator:
+    cmd: python stages/train_evaluator.py --motions data/processed/motions.parquet --features data/processed/features --out models/evaluator --metrics metrics/evaluator.json --live metrics/train_evaluator
+    deps:
+      - stages/train_evaluator.py
+      - data/processed/motions.parquet
+      - data/processed/features
+      - phygile/eval/evaluator.py
+      - phygile/eval/train_evaluator.py
+      - phygile/eval/representation.py
+    params:
+      - evaluator
+    outs:
+      - models/evaluator:
+          persist: true
+    metrics:
+      - metrics/evaluator.json:
+          cache: false
+      - metrics/train_evaluator/metrics.json:
+          cache: false
+    plots:
+      - metrics/train_evaluator/plots/metrics:
+          cache: false
+          x: step
+
+  eval_generation:
+    cmd: python stages/eval_generation.py --evaluator models/evaluator/evaluator.pt --model ours=models/gen/ours --model no_tpmoe=models/gen/no_tpmoe --features data/processed/features --motions data/processed/motions.parquet --metrics metrics/generation.json --table metrics/generation.md
+    deps:
+      - stages/eval_generation.py
+      - models/evaluator
+      - models/gen/ours
+      - models/gen/no_tpmoe
+      - data/processed/features
+      - data/processed/motions.parquet
+      - phygile/eval
+      - phygile/gen
+    params:
+      - eval_generation
+      - robot
+    metrics:
+      - metrics/generation.json:
+          cache: false
+    outs:
+      - metrics/generation.md:
+          cache: false
+
 plots:
   - tag_frequency:
       template: bar_horizontal

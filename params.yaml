@@ -105,3 +105,42 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
     cond_drop: 0.1
     diffusion_steps: 1000
     max_frames: 300
+
+evaluator:                # contrastive text-motion evaluator (TMR-style), trained on the train split only
+  seed: 0
+  steps: 300
+  batch_size: 64
+  lr: 5.0e-4
+  weight_decay: 0.01
+  warmup_steps: 50
+  grad_clip: 1.0
+  min_frames: 45
+  ckpt_every: 100
+  log_every: 50
+  eval_repeats: 10
+  r_batch: 32
+  num_threads: 2
+  dvclive: true
+  keep_checkpoint: false
+  model:
+    frames_per_token: 3
+    d_model: 128
+    n_layers: 2
+    n_heads: 4
+    ff_dim: 256
+    max_frames: 90
+    d_emb: 256
+    temperature: 0.1      # symmetric InfoNCE on cosine similarity
+
+eval_generation:
+  seeds: 5                # mean ± std over generation seeds
+  steps: 20               # DDIM steps (null = DDPM over all 1000 steps)
+  guidance: 2.5           # CFG scale s (paper)
+  max_frames: 90
+  min_frames: 16
+  r_batch: 32
+  diversity_pairs: 300
+  mm_texts: 20            # paper protocol: 100 texts x 30 samples
+  mm_samples: 10
+  batch_size: 64
+  threads: 2

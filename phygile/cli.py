@@ -148,6 +148,42 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+TIMING_KEYS = ("train_seconds", "steps_per_second")  # printed, kept out of DVC metrics (stable dvc.lock)
+
+
+def cmd_train_evaluator(args: argparse.Namespace) -> int:
+    from phygile.eval.train_evaluator import TrainEvaluatorConfig, train_evaluator
+
+    params = load_params(args.params)
+    p = dict(section(params, "evaluator"))
+    seed = int(p.pop("seed", 0))
+    cfg = TrainEvaluatorConfig.from_params(p)
+    metrics = train_evaluator(cfg, None, args.motions, args.features, args.out, seed=seed,
+                              live_dir=args.live or "dvclive/train_evaluator")
+    timing = {k: metrics.pop(k) for k in TIMING_KEYS if k in metrics}
+    write_json(args.metrics, metrics)
+    test = metrics.get("test", {})
+    print(f"train_evaluator: test R@3 {test.get('top3', float('nan')):.3f} ({timing})")
+    return 0
+
+
+def cmd_eval_generation(args: argparse.Namespace) -> int:
+    from phygile.core.io import write_text
+    from phygile.eval.generation import EvalGenConfig, evaluate_generation, markdown_table
+
+    params = load_params(args.params)
+    cfg = EvalGenConfig.from_params(section(params, "eval_generation"))
+    models = {name: Path(path) for name, path in (m.split("=", 1) for m in args.model)}
+    result = evaluate_generation(cfg, _robot(params), Path(args.evaluator), models, Path(args.features),
+                                 Path(args.motions))
+    write_json(args.metrics, result)
+    labels = {"GT": "GT (test set)", "ours": "Ours", "no_tpmoe": "Ours w/o TP-MoE"}
+    table = markdown_table(result, labels)
+    write_text(args.table, "# Motion generation (test split)\n\n" + table)
+    print(table)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="phygile", description=__doc__)
     p.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
@@ -204,6 +240,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="mjlab 36-column CSV path")
     s.add_argument("--render", default=None, help="also render to .gif (or .mp4 with imageio-ffmpeg)")
     s.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("train-evaluator", help="contrastive text-motion evaluator for the generation metrics")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--features", default="data/processed/features")
+    s.add_argument("--out", default="models/evaluator")
+    s.add_argument("--metrics", default="metrics/evaluator.json")
+    s.add_argument("--live", default=None)
+    s.set_defaults(func=cmd_train_evaluator)
+
+    s = sub.add_parser("eval-generation", help="FID, R-precision, MM-Dist, Diversity, MModality, physics")
+    s.add_argument("--evaluator", default="models/evaluator/evaluator.pt")
+    s.add_argument("--model", action="append", default=[], help="NAME=DIR of a generator (repeatable)")
+    s.add_argument("--features", default="data/processed/features")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--metrics", default="metrics/generation.json")
+    s.add_argument("--table", default="metrics/generation.md")
+    s.set_defaults(func=cmd_eval_generation)
     return p
 
 

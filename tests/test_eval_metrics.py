@@ -303,13 +303,15 @@ def test_train_resume_matches_uninterrupted(tmp_path, tiny_dataset) -> None:
         assert torch.equal(a[k], b[k]), k
     assert rest["train"] == full["train"]
 
-    other = train_evaluator(tiny_train_cfg(), None, motions, features, tmp_path / "c", seed=4, progress=False)
+    train_evaluator(tiny_train_cfg(), None, motions, features, tmp_path / "c", seed=4, progress=False)
     c = torch.load(tmp_path / "c" / "evaluator.pt", weights_only=True)
     assert not all(torch.equal(a[k], c[k]) for k in a)  # the seed matters
 
     train_evaluator(tiny_train_cfg(), None, motions, features, tmp_path / "d", seed=3, progress=False, max_steps=2)
-    with pytest.raises(ValueError, match="checkpoint"):
-        train_evaluator(tiny_train_cfg(), None, motions, features, tmp_path / "d", seed=4, progress=False)
+    other = train_evaluator(tiny_train_cfg(), None, motions, features, tmp_path / "d", seed=4, progress=False)
+    assert other["resumed_from"] == 0  # a checkpoint from another seed is ignored, not resumed
+    d = torch.load(tmp_path / "d" / "evaluator.pt", weights_only=True)
+    assert all(torch.equal(c[k], d[k]) for k in c)
 
 
 def test_train_config_from_params() -> None:
@@ -317,7 +319,7 @@ def test_train_config_from_params() -> None:
     assert cfg.steps == 10 and cfg.model.d_model == 64
     with pytest.raises(KeyError, match="evaluator"):
         TrainEvaluatorConfig.from_params({"stepz": 10})
-    with pytest.raises(KeyError, match="evaluator.model"):
+    with pytest.raises(KeyError, match=r"evaluator\.model"):
         TrainEvaluatorConfig.from_params({"model": {"width": 3}})
     with pytest.raises(ValueError):
         TrainEvaluatorConfig.from_params({"min_frames": 500})

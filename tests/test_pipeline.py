@@ -122,3 +122,29 @@ def test_generate_command_writes_robot_motion(run_dir, tmp_path):
     np.testing.assert_allclose(np.linalg.norm(rows[:, 3:7], axis=1), 1.0, atol=1e-6)  # xyzw unit quaternions
     npz = np.load(out.with_suffix(".npz"))
     assert npz["features"].shape == (31, 262) and float(npz["fps"]) == 30.0
+
+
+def test_eval_generation_table(run_dir, tmp_path):
+    """train-evaluator + eval-generation through the CLI with tiny models: every row and column is there."""
+    params = yaml.safe_load((run_dir / "params.yaml").read_text())
+    params["evaluator"].update(steps=4, batch_size=4, warmup_steps=1, min_frames=20, ckpt_every=2, log_every=2,
+                               eval_repeats=1, dvclive=False)
+    params["evaluator"]["model"].update(d_model=32, n_layers=1, n_heads=2, ff_dim=32, d_emb=16, max_frames=60)
+    params["eval_generation"].update(seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    p = ["--params", str(tmp_path / "params.yaml")]
+    assert main([*p, "train-evaluator", "--motions", str(run_dir / "motions.parquet"), "--features",
+                 str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")]) == 0
+    _train(run_dir, tmp_path / "gen", 2)
+    assert main([*p, "eval-generation", "--evaluator", str(tmp_path / "ev" / "evaluator.pt"), "--model",
+                 f"ours={tmp_path / 'gen'}", "--features", str(run_dir / "features"), "--motions",
+                 str(run_dir / "motions.parquet"), "--metrics", str(tmp_path / "g.json"), "--table",
+                 str(tmp_path / "g.md")]) == 0
+    res = json.loads((tmp_path / "g.json").read_text())
+    assert set(res["rows"]) == {"GT", "ours"}
+    gt, ours = res["rows"]["GT"], res["rows"]["ours"]
+    assert ours["fid"]["n"] == 2 and "multimodality" in ours and "multimodality" not in gt
+    assert gt["fid"]["mean"] < ours["fid"]["mean"]  # an untrained generator is far from the data
+    assert 0.0 <= ours["r_precision_top3"]["mean"] <= 1.0 and ours["penetration_mm"]["mean"] >= 0
+    md = (tmp_path / "g.md").read_text()
+    assert "| Ours |" in md and "| GT (test set) |" in md and "FID" in md

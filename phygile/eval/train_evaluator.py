@@ -240,10 +240,11 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         rng = np.random.default_rng(seed)
         step, loss_sum, loss_n = 0, 0.0, 0
-        if ckpt_path.exists():
-            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-            if ck["signature"] != sig:
-                raise ValueError(f"{ckpt_path}: checkpoint is from another config / seed / dataset; delete it to retrain")
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True) if ckpt_path.exists() else None
+        if ck is not None and ck["signature"] != sig:
+            print(f"evaluator: ignoring {ckpt_path} (made with another config / seed / dataset); training afresh")
+            ck = None
+        if ck is not None:
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optim"])
             torch.set_rng_state(ck["torch_rng"])
@@ -292,6 +293,7 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
                     live.step = step
                     live.log_metric("train/loss", mean_loss)
                     live.log_metric("train/lr", lr_at(step - 1, cfg))
+                    live.next_step()  # writes the summary / plots now (its own step counter is overridden)
                 loss_sum, loss_n = 0.0, 0
             if step % cfg.ckpt_every == 0 or step == stop:
                 _save_ckpt(ckpt_path, step, model, opt, rng, sig, loss_sum, loss_n)
@@ -314,6 +316,7 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
             if split in data.pools:
                 metrics[split] = evaluate_pool(model, data.pools[split], sent, cfg, eval_rng)
         if live is not None:
+            live.step = cfg.steps
             for split in ("val", "test"):
                 for k in ("top1", "top3", "mm_dist"):
                     if k in metrics.get(split, {}):

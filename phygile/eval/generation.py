@@ -1,0 +1,154 @@
+"""Stage ``eval_generation``: the paper's generation table on this project's test split.
+
+Protocol (HumanML3D-style, in the robot representation; paper Sec. "Datasets and Evaluation Metrics"):
+for each generation seed, every test clip with a whole-clip caption contributes one (caption, motion)
+pair — a caption drawn at random and a window of ``min(T, max_frames)`` frames. The generator samples one
+motion per pair at the window's length (DDIM ``steps``, CFG scale ``guidance``). Embeddings come from the
+frozen evaluator (stage ``train_evaluator``); the FID reference is the set of test GT windows starting at
+frame 0. Rows:
+
+* **GT**: the seed's GT windows (random starts) against the reference — the metric floor;
+* **Ours** / **Ours w/o TP-MoE**: generated motions.
+
+FID, R-precision top-1/2/3 (batches of 32), MM-Dist, Diversity (``diversity_pairs`` pairs) and the physical
+metrics (penetration / floating / skating from FK of the motion recovered by the features inverse) are
+reported as mean ± std over the seeds; MultiModality (``mm_texts`` captions × ``mm_samples`` samples,
+10 pairs each) once per model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from phygile.core.params import from_params
+from phygile.data.motion import read_captions_only
+from phygile.eval.evaluator import Evaluator
+from phygile.eval.metrics import diversity, fid, mean_std, mm_dist, multimodality, physical_metrics, r_precision
+from phygile.eval.representation import representation_from_features, representation_to_qpos
+from phygile.features.dataset import load_split
+from phygile.gen.inference import TextToMotion
+from phygile.robot.g1 import G1
+
+
+@dataclass
+class EvalGenConfig:
+    seeds: int = 5
+    steps: int = 20  # DDIM steps (null = DDPM over all T)
+    guidance: float = 2.5
+    max_frames: int = 90
+    min_frames: int = 16
+    r_batch: int = 32
+    diversity_pairs: int = 300
+    mm_texts: int = 20  # paper protocol: 100
+    mm_samples: int = 10  # paper protocol: 30
+    batch_size: int = 64
+    threads: int = 2
+
+    @classmethod
+    def from_params(cls, p: dict[str, Any] | None) -> EvalGenConfig:
+        return from_params(cls, p, "eval_generation")
+
+
+@dataclass
+class TestPair:
+    clip_id: str
+    feats: np.ndarray  # raw (T, 262)
+    captions: list[str]
+
+
+def load_test_pairs(features_dir: Path, motions: Path, min_frames: int) -> list[TestPair]:
+    frames, index = load_split(features_dir, "test")
+    caps = dict(read_captions_only(motions))
+    pairs = []
+    for r in index.itertuples():
+        texts = [c.text for c in caps.get(r.clip_id, []) if c.whole_clip and c.text.strip()]
+        if texts and r.num_frames >= min_frames:
+            pairs.append(TestPair(r.clip_id, frames[r.offset : r.offset + r.num_frames], texts))
+    if len(pairs) < 2:
+        raise ValueError(f"{features_dir}: fewer than 2 captioned test clips; nothing to evaluate")
+    return pairs
+
+
+def _row(robot: G1, ev: Evaluator, reps: list[np.ndarray], texts: list[str], ref: np.ndarray, fps: float,
+         cfg: EvalGenConfig, rng: np.random.Generator) -> dict[str, float]:
+    m = ev.embed_motion(reps)
+    t = ev.embed_text(texts)
+    rp = r_precision(t, m, batch=min(cfg.r_batch, len(reps)), rng=rng)
+    phys = physical_metrics(robot, [representation_to_qpos(r) for r in reps], fps)
+    return {"fid": fid(ref, m), **{f"r_precision_{k}": v for k, v in rp.items()}, "mm_dist": mm_dist(t, m),
+            "diversity": diversity(m, n_pairs=cfg.diversity_pairs, rng=rng),
+            **{k: v for k, v in phys.items() if k != "num_clips"}}
+
+
+def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, models: dict[str, Path],
+                        features_dir: Path, motions: Path, progress: bool = True) -> dict[str, Any]:
+    torch.set_num_threads(cfg.threads)
+    ev = Evaluator.load(evaluator_path)
+    pairs = load_test_pairs(features_dir, motions, cfg.min_frames)
+    gens = {name: TextToMotion(path) for name, path in models.items()}
+    fps = next(iter(gens.values())).fps if gens else 30.0
+
+    def rep(f: np.ndarray) -> np.ndarray:
+        return representation_from_features(robot, f, fps, clamp=True)
+
+    ref = ev.embed_motion([rep(p.feats[: cfg.max_frames]) for p in pairs])
+    runs: dict[str, list[dict[str, float]]] = {"GT": [], **{n: [] for n in gens}}
+    for seed in tqdm(range(cfg.seeds), desc="eval_generation", disable=not progress):
+        rng = np.random.default_rng(seed)
+        texts, gt, lengths = [], [], []
+        for p in pairs:
+            length = min(len(p.feats), cfg.max_frames)
+            start = int(rng.integers(0, len(p.feats) - length + 1))
+            texts.append(p.captions[int(rng.integers(len(p.captions)))])
+            gt.append(rep(p.feats[start : start + length]))
+            lengths.append(length)
+        runs["GT"].append(_row(robot, ev, gt, texts, ref, fps, cfg, np.random.default_rng([seed, 1])))
+        for name, g in gens.items():
+            feats = g.generate(texts, lengths, guidance=cfg.guidance, steps=cfg.steps, seed=seed,
+                               batch_size=cfg.batch_size)
+            runs[name].append(_row(robot, ev, [rep(f) for f in feats], texts, ref, fps, cfg,
+                                   np.random.default_rng([seed, 1])))
+    table = {name: mean_std(rows) for name, rows in runs.items()}
+    mm_rng = np.random.default_rng(1234)
+    all_texts = sorted({c for p in pairs for c in p.captions})
+    mm_texts = [all_texts[i] for i in mm_rng.permutation(len(all_texts))[: cfg.mm_texts]]
+    for name, g in gens.items():
+        groups = []
+        for k, text in enumerate(mm_texts):
+            feats = g.generate([text] * cfg.mm_samples, min(cfg.max_frames, 60), guidance=cfg.guidance,
+                               steps=cfg.steps, seed=10_000 + k, batch_size=cfg.batch_size)
+            groups.append(ev.embed_motion([rep(f) for f in feats]))
+        table[name]["multimodality"] = {"mean": multimodality(groups, rng=np.random.default_rng(7)), "std": 0.0,
+                                        "n": 1}
+    return {"protocol": {"test_pairs": len(pairs), "fps": fps, **cfg.__dict__}, "rows": table}
+
+
+COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
+           ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
+           ("multimodality", "MModality ↑"), ("penetration_mm", "Penetration (mm) ↓"),
+           ("floating_mm", "Floating (mm) ↓"), ("skating_ratio", "Skating ↓"))
+
+
+def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
+    """The paper's generation table layout (mean ± std over seeds)."""
+    head = "| Method | " + " | ".join(c for _, c in COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (len(COLUMNS) + 1)]
+    for name, row in result["rows"].items():
+        cells = []
+        for key, _ in COLUMNS:
+            v = row.get(key)
+            cells.append("–" if v is None else f"{v['mean']:.3f} ± {v['std']:.3f}" if v.get("n", 0) > 1
+                         else f"{v['mean']:.3f}")
+        lines.append(f"| {labels.get(name, name)} | " + " | ".join(cells) + " |")
+    p = result["protocol"]
+    lines.append("")
+    lines.append(f"{p['test_pairs']} test pairs, {p['seeds']} generation seeds, DDIM {p['steps']} steps, "
+                 f"guidance {p['guidance']}, windows ≤ {p['max_frames']} frames at {p['fps']:g} fps; "
+                 f"MultiModality {p['mm_texts']} texts × {p['mm_samples']} samples.")
+    return "\n".join(lines) + "\n"
