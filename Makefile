@@ -31,6 +31,7 @@ lint: install
 
 bench: install
 	$(PY) bench/features.py
+	$(PY) bench/generate.py
 
 clean:
 	rm -rf $(VENV)

@@ -74,3 +74,76 @@ tags:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+
+train_diffusion:          # the generator at the paper's size (appendix "Motion Generation Module")
+  steps: 200000
+  batch_size: 128
+  lr: 2.0e-4
+  weight_decay: 0.0
+  warmup: 100
+  grad_clip: 1.0
+  max_frames: 196         # training windows (HumanML3D convention)
+  min_frames: 16
+  mirror: true            # ASFO rarity-dependent mirroring (p_mir from the tags stage)
+  ckpt_every: 5000
+  log_every: 100
+  val_every: 2000
+  seed: 0
+  threads: 16
+  encoder: models/distilbert-base-uncased   # (paper) frozen DistilBERT, a local HF folder
+  model:
+    d_model: 512          # (paper)
+    n_layers: 8           # (paper)
+    n_heads: 4            # (paper)
+    ffn_dim: 1024         # (paper)
+    dropout: 0.1          # (paper)
+    enc_dim: 768          # DistilBERT
+    moe_enabled: true
+    moe_experts: 12       # K
+    moe_hidden: 1024      # (paper)
+    moe_top_k: 6          # (paper: R@3 saturates around top-6)
+    moe_gamma: 24.0
+    moe_beta: 0.25
+    lb_weight: 0.01
+    cond_drop: 0.1
+    diffusion_steps: 1000
+    max_frames: 300
+
+evaluator:                # contrastive text-motion evaluator (TMR-style), trained on the train split only
+  seed: 0
+  steps: 20000
+  batch_size: 256
+  lr: 5.0e-4
+  weight_decay: 0.01
+  warmup_steps: 50
+  grad_clip: 1.0
+  min_frames: 45
+  ckpt_every: 100
+  log_every: 50
+  eval_repeats: 10
+  r_batch: 32
+  num_threads: 16
+  dvclive: true
+  keep_checkpoint: false
+  model:
+    frames_per_token: 3
+    d_model: 128
+    n_layers: 2
+    n_heads: 4
+    ff_dim: 256
+    max_frames: 90
+    d_emb: 256
+    temperature: 0.1      # symmetric InfoNCE on cosine similarity
+
+eval_generation:
+  seeds: 5                # mean ± std over generation seeds
+  steps: null             # DDPM over all 1000 steps
+  guidance: 2.5           # CFG scale s (paper)
+  max_frames: 196
+  min_frames: 16
+  r_batch: 32
+  diversity_pairs: 300
+  mm_texts: 100           # (HumanML3D protocol)
+  mm_samples: 30
+  batch_size: 64
+  threads: 16

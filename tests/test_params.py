@@ -1,0 +1,48 @@
+"""params.yaml and params.paper.yaml stay in step, and every section parses into its config dataclass."""
+
+from __future__ import annotations
+
+import pytest
+
+from phygile.core.params import load_params
+
+
+def _keys(d: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in d.items():
+        out.add(prefix + k)
+        if isinstance(v, dict):
+            out |= _keys(v, f"{prefix}{k}.")
+    return out
+
+
+def test_paper_params_have_the_same_keys():
+    assert _keys(load_params("params.yaml")) == _keys(load_params("params.paper.yaml"))
+
+
+@pytest.mark.parametrize("path", ["params.yaml", "params.paper.yaml"])
+def test_sections_parse(path):
+    from phygile.data.ingest import IngestConfig
+    from phygile.data.synth import SynthConfig
+    from phygile.eval.generation import EvalGenConfig
+    from phygile.eval.train_evaluator import TrainEvaluatorConfig
+    from phygile.features.extract import FeatureConfig
+    from phygile.gen.config import GenConfig
+    from phygile.gen.train import TrainConfig
+    from phygile.label.llm import ChatConfig
+    from phygile.robot import G1Config
+
+    p = load_params(path)
+    G1Config.from_params(p["robot"])
+    SynthConfig.from_params(p["synthesize"])
+    IngestConfig.from_params(p["ingest"], fps=p["features"]["fps"])
+    FeatureConfig.from_params({k: v for k, v in p["features"].items() if k not in ("split", "split_salt")})
+    ChatConfig.from_params(p["label"]["llm"])
+    ChatConfig.from_params(p["tags"]["llm"])
+    td = dict(p["train_diffusion"])
+    GenConfig.from_params(td.pop("model"))
+    TrainConfig.from_params(td)
+    ev = dict(p["evaluator"])
+    ev.pop("seed")
+    TrainEvaluatorConfig.from_params(ev)
+    EvalGenConfig.from_params(p["eval_generation"])
