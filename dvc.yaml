@@ -4,8 +4,13 @@ stages:
     deps:
       - stages/synthesize.py
       - phygile/data/synth
-      - phygile/robot
-      - phygile/core
+      - phygile/data/motion.py
+      - phygile/data/captions.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/robot/floor.py
+      - phygile/core/io.py
+      - phygile/core/rotations.py
     params:
       - synthesize
       - robot
@@ -24,7 +29,9 @@ stages:
       - phygile/data/formats.py
       - phygile/data/captions.py
       - phygile/data/motion.py
-      - phygile/robot
+      - phygile/data/errors.py
+      - phygile/robot/g1.py
+      - phygile/core/rotations.py
     params:
       - ingest
       - features.fps
@@ -39,8 +46,10 @@ stages:
       - stages/features.py
       - data/processed/motions.parquet
       - phygile/features
-      - phygile/robot
-      - phygile/core
+      - phygile/data/motion.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/core/rotations.py
     params:
       - features
       - robot
@@ -55,6 +64,7 @@ stages:
       - data/processed/motions.parquet
       - data/raw/synth
       - phygile/label
+      - phygile/core/text_encoder.py
       - tests/data/human_captions.csv
       - tests/data/human_captions_holdout.csv
     params:
@@ -70,8 +80,10 @@ stages:
     deps:
       - stages/tags.py
       - data/processed/motions.parquet
-      - phygile/asfo
+      - phygile/asfo/oversampling.py
+      - phygile/asfo/stage.py
       - phygile/label
+      - phygile/core/text_encoder.py
     params:
       - tags
     outs:
@@ -93,6 +105,10 @@ stages:
         - data/processed/difficulty.parquet
         - phygile/gen
         - phygile/core
+        - phygile/features/mirror.py
+        - phygile/features/stats.py
+        - phygile/features/dataset.py
+        - phygile/asfo/mirror.py
       params:
         - train_diffusion
       outs:
@@ -117,6 +133,8 @@ stages:
       - phygile/eval/evaluator.py
       - phygile/eval/train_evaluator.py
       - phygile/eval/representation.py
+      - phygile/features/inverse.py
+      - phygile/core/text_encoder.py
     params:
       - evaluator
     outs:
@@ -143,6 +161,8 @@ stages:
       - data/processed/motions.parquet
       - phygile/eval
       - phygile/gen
+      - phygile/features/inverse.py
+      - phygile/robot/floor.py
     params:
       - eval_generation
       - robot

@@ -1,0 +1,7 @@
+"""The GMT MDP as pure functions of SimState + reference: observations, rewards, terminations."""
+
+from phygile.gmt.mdp.observations import compute_observations, critic_terms, policy_terms
+from phygile.gmt.mdp.rewards import compute_rewards
+from phygile.gmt.mdp.terminations import compute_terminations
+
+__all__ = ["compute_observations", "compute_rewards", "compute_terminations", "critic_terms", "policy_terms"]

@@ -1,0 +1,191 @@
+"""Reference motions for the GMT: all clips resampled to 50 Hz, FK precomputed once, stored flat.
+
+Every per-frame quantity of every clip lives in one concatenated tensor (frame axis first), addressed
+by per-clip ``offsets``/``lengths``, so a batch of E environments on E different clips is one gather.
+
+Velocities (world frame, matching :class:`~phygile.sim.state.SimState`):
+
+* body linear velocity = d/dt of the body origin's world position (MuJoCo ``xpos``), and joint
+  velocity = d/dt of the joint angle, by ``np.gradient`` (central differences inside the clip,
+  one-sided at its two ends);
+* body angular velocity (world) = log(q_{t+1} ⊗ q_{t−1}⁻¹) / (2·dt) inside the clip and the one-sided
+  log(q_{t+1} ⊗ q_t⁻¹) / dt at its ends — the left-multiplied (spatial) increment, as MuJoCo's world
+  frame ``cvel`` angular part.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from phygile.core import rotations as R
+from phygile.data.ingest import resample
+from phygile.data.motion import MotionClip
+from phygile.gmt.math import quat_rotate_inv
+from phygile.robot.g1 import G1
+from phygile.robot.kinematics import forward_kinematics
+from phygile.sim.state import SimState
+
+
+@dataclass
+class RefState:
+    """Reference at some frames. Leading dims are the index shape (E,) or (E, K); world frame, wxyz."""
+
+    joint_pos: torch.Tensor  # (..., 29)
+    joint_vel: torch.Tensor  # (..., 29)
+    root_pos: torch.Tensor  # (..., 3)
+    root_quat: torch.Tensor  # (..., 4)
+    root_lin_vel: torch.Tensor  # (..., 3) world
+    root_ang_vel: torch.Tensor  # (..., 3) world
+    body_pos: torch.Tensor  # (..., B, 3)
+    body_quat: torch.Tensor  # (..., B, 4)
+    body_lin_vel: torch.Tensor  # (..., B, 3) world, at the body origin
+    body_ang_vel: torch.Tensor  # (..., B, 3) world
+
+    def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> RefState:
+        return RefState(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+
+    def select(self, k: int) -> RefState:
+        """Frame k of an (E, K, ...) command gather → (E, ...)."""
+        return self.map(lambda t: t[:, k])
+
+
+def _angular_velocity(quat: np.ndarray, dt: float) -> np.ndarray:
+    """World angular velocity (T, ..., 3) of a quaternion track (T, ..., 4) by finite differences."""
+    t = quat.shape[0]
+    w = np.zeros(quat.shape[:-1] + (3,))
+    if t < 2:
+        return w
+    w[0] = R.quat_log(R.quat_mul(quat[1], R.quat_conj(quat[0]))) / dt
+    w[-1] = R.quat_log(R.quat_mul(quat[-1], R.quat_conj(quat[-2]))) / dt
+    if t > 2:
+        w[1:-1] = R.quat_log(R.quat_mul(quat[2:], R.quat_conj(quat[:-2]))) / (2 * dt)
+    return w
+
+
+def _linear_velocity(x: np.ndarray, dt: float) -> np.ndarray:
+    return np.gradient(x, dt, axis=0) if x.shape[0] > 1 else np.zeros_like(x)
+
+
+class MotionLibrary:
+    """Reference motions resampled to ``fps`` with FK of all bodies precomputed (flat torch tensors)."""
+
+    def __init__(self, robot: G1, clips: list[MotionClip], fps: float = 50.0, device: str | torch.device = "cpu",
+                 dtype: torch.dtype = torch.float32) -> None:
+        if not clips:
+            raise ValueError("MotionLibrary needs at least one clip")
+        self.fps = float(fps)
+        self.dt = 1.0 / self.fps
+        self.device = torch.device(device)
+        self.body_names = robot.body_names
+        self.clip_ids = [c.clip_id for c in clips]
+        root = robot.root_body
+        cols: dict[str, list[np.ndarray]] = {f.name: [] for f in fields(RefState)}
+        lengths = []
+        for clip in clips:
+            c = resample(clip, self.fps)
+            kin = forward_kinematics(robot, c.qpos)
+            bquat = R.mat_to_quat(kin.xmat)
+            blin = _linear_velocity(kin.xpos, self.dt)
+            bang = _angular_velocity(bquat, self.dt)
+            parts = {
+                "joint_pos": c.dof_pos, "joint_vel": _linear_velocity(c.dof_pos, self.dt),
+                "root_pos": c.root_pos, "root_quat": R.quat_normalize(c.root_quat),
+                "root_lin_vel": blin[:, root], "root_ang_vel": bang[:, root],
+                "body_pos": kin.xpos, "body_quat": bquat, "body_lin_vel": blin, "body_ang_vel": bang,
+            }
+            for k, v in parts.items():
+                cols[k].append(v)
+            lengths.append(c.num_frames)
+        self._data = {k: torch.as_tensor(np.concatenate(v), dtype=dtype, device=self.device) for k, v in cols.items()}
+        self.lengths = torch.tensor(lengths, dtype=torch.long, device=self.device)
+        self.offsets = torch.cumsum(self.lengths, 0) - self.lengths
+
+    # -- sizes ----------------------------------------------------------------------------------
+    @property
+    def num_clips(self) -> int:
+        return len(self.clip_ids)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.lengths.sum())
+
+    @property
+    def durations(self) -> torch.Tensor:
+        """(C,) seconds, (length − 1) / fps."""
+        return (self.lengths - 1).to(torch.float64) / self.fps
+
+    # -- gather ---------------------------------------------------------------------------------
+    def frames(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> RefState:
+        """Reference at (clip, frame) pairs of any broadcastable shape; frames clamp to [0, length − 1]."""
+        clip_idx, frame = torch.broadcast_tensors(clip_idx.to(self.device).long(), frame.to(self.device).long())
+        f = torch.minimum(frame.clamp_min(0), self.lengths[clip_idx] - 1)
+        g = self.offsets[clip_idx] + f
+        return RefState(**{k: v[g] for k, v in self._data.items()})
+
+    def command_frames(self, clip_idx: torch.Tensor, frame: torch.Tensor, offsets: Sequence[int]) -> RefState:
+        """(E, K, ...) reference at ``frame + offsets`` (e.g. :attr:`ObsConfig.command_offsets`)."""
+        off = torch.as_tensor(list(offsets), dtype=torch.long, device=self.device)
+        return self.frames(clip_idx[:, None], frame.to(self.device).long()[:, None] + off)
+
+
+def ref_to_sim_state(ref: RefState, time: torch.Tensor | None = None,
+                     contact_force: torch.Tensor | None = None) -> SimState:
+    """The SimState of a robot exactly at the reference (perfect tracking; also a reset state)."""
+    n = ref.root_pos.shape[0]
+    root_ang_b = quat_rotate_inv(ref.root_quat, ref.root_ang_vel)  # MuJoCo: free-joint ang vel in body frame
+    z = ref.root_pos.new_zeros
+    return SimState(
+        qpos=torch.cat([ref.root_pos, ref.root_quat, ref.joint_pos], -1),
+        qvel=torch.cat([ref.root_lin_vel, root_ang_b, ref.joint_vel], -1),
+        body_pos=ref.body_pos.clone(),
+        body_quat=ref.body_quat.clone(),
+        body_lin_vel=ref.body_lin_vel.clone(),
+        body_ang_vel=ref.body_ang_vel.clone(),
+        contact_force=z(ref.body_pos.shape[:-1]) if contact_force is None else contact_force,
+        time=z(n) if time is None else time,
+    )
+
+
+class MotionSampler(Protocol):
+    """Strategy that picks (clip, start frame) for environment resets; replaceable (e.g. a curriculum)."""
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(clip_idx (n,) long, frame (n,) long)."""
+        ...
+
+
+class UniformSampler:
+    """Clip ∝ duration (or uniform over clips) × optional per-clip weights; start frame uniform.
+
+    ``set_weights`` is the hook a later curriculum / level sampler uses to reweight clips.
+    """
+
+    def __init__(self, lib: MotionLibrary, by_duration: bool = True, weights: torch.Tensor | None = None) -> None:
+        self.lengths = lib.lengths
+        self.by_duration = by_duration
+        self.weights = torch.ones(lib.num_clips, dtype=torch.float64, device=lib.device)
+        if weights is not None:
+            self.set_weights(weights)
+
+    def set_weights(self, weights: torch.Tensor) -> None:
+        w = torch.as_tensor(weights, dtype=torch.float64, device=self.lengths.device)
+        if w.shape != self.weights.shape or bool((w < 0).any()) or not bool((w > 0).any()):
+            raise ValueError(f"weights must be ({self.weights.numel()},), ≥ 0, not all zero")
+        self.weights = w
+
+    @property
+    def probs(self) -> torch.Tensor:
+        base = (self.lengths - 1).clamp_min(1).to(torch.float64) if self.by_duration else torch.ones_like(self.weights)
+        p = base * self.weights
+        return p / p.sum()
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        clip = torch.multinomial(self.probs, n, replacement=True, generator=generator)
+        u = torch.rand(n, generator=generator, dtype=torch.float64, device=self.lengths.device)
+        frame = (u * self.lengths[clip]).long().clamp_max(self.lengths[clip] - 1)
+        return clip, frame
