@@ -1,0 +1,138 @@
+"""ONNX export of the GMT actor for 50 Hz deployment, observation normalization baked into the graph.
+
+Tested against rsl-rl-lib 5.5.1: :class:`rsl_rl.models.MLPModel` (``obs_normalization=True``, a
+``GaussianDistribution`` head, deterministic output = mean) with its
+:class:`rsl_rl.modules.EmpiricalNormalization`, and a plain ``nn.Sequential`` + ``EmpiricalNormalization``.
+An ``MLPModel`` is exported through its own ``as_onnx()`` wrapper (normalizer + MLP + deterministic head),
+exactly what ``OnPolicyRunner.export_policy_to_onnx`` traces. Recurrent / CNN models are not supported.
+
+Exporter: torch 2.13's default ``torch.export``-based exporter (``dynamo=True``, onnxscript) works offline; it
+emits opset 18 natively and down-converts to ``opset`` (17 by default). ``dynamo=False`` selects the legacy
+TorchScript exporter (still present, deprecated).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from phygile.core.io import atomic_path
+
+INPUT_NAME = "obs"
+OUTPUT_NAME = "actions"
+
+
+class DeployPolicy(nn.Module):
+    """``obs -> actions``: normalizer (if any) then the actor's deterministic (mean) action. CPU, eval mode."""
+
+    def __init__(self, actor: nn.Module, obs_normalizer: nn.Module | None, obs_dim: int) -> None:
+        super().__init__()
+        self.obs_dim = int(obs_dim)
+        net = _actor_net(actor, self.obs_dim)
+        if obs_normalizer is not None and _has_own_normalizer(actor):
+            raise ValueError("actor already normalizes its observations; pass obs_normalizer=None")
+        self.obs_normalizer = copy.deepcopy(obs_normalizer) if obs_normalizer is not None else nn.Identity()
+        self.actor = net
+        self.cpu().eval()
+        for p in self.parameters():
+            p.requires_grad_(False)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(self.obs_normalizer(obs))
+
+
+def _is_rsl_model(actor: nn.Module) -> bool:
+    try:
+        from rsl_rl.models import MLPModel
+    except ImportError:  # pragma: no cover - rsl-rl is a hard dependency
+        return False
+    return isinstance(actor, MLPModel)
+
+
+def _has_own_normalizer(actor: nn.Module) -> bool:
+    return _is_rsl_model(actor) and bool(getattr(actor, "obs_normalization", False))
+
+
+def _actor_net(actor: nn.Module, obs_dim: int) -> nn.Module:
+    """A deep copy of the actor as a plain ``Tensor -> Tensor`` module (rsl-rl models via ``as_onnx``)."""
+    if _is_rsl_model(actor):
+        from rsl_rl.models import CNNModel
+
+        if getattr(actor, "is_recurrent", False) or isinstance(actor, CNNModel):
+            raise TypeError(f"{type(actor).__name__}: only non-recurrent MLP actors are supported")
+        if int(actor.obs_dim) != obs_dim:
+            raise ValueError(f"actor expects obs_dim={actor.obs_dim}, got {obs_dim}")
+        return actor.as_onnx(verbose=False)  # deep-copies normalizer + MLP, mean-action head
+    return copy.deepcopy(actor)
+
+
+def export_policy_onnx(
+    actor: nn.Module,
+    obs_normalizer: nn.Module | None,
+    obs_dim: int,
+    path: str | os.PathLike[str],
+    opset: int = 17,
+    dynamo: bool = True,
+) -> DeployPolicy:
+    """Export ``normalizer + actor`` as one ONNX graph (input ``obs`` (N, obs_dim), output ``actions``).
+
+    The batch axis is dynamic. The file is written atomically. Returns the wrapped (CPU, eval) module
+    that was exported, i.e. the torch reference for :func:`check_parity`.
+    """
+    module = DeployPolicy(actor, obs_normalizer, obs_dim)
+    dummy = (torch.zeros(2, module.obs_dim),)  # batch 2: avoids 0/1 specialisation
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=DeprecationWarning)
+        warnings.simplefilter("ignore", category=FutureWarning)
+        if dynamo:
+            torch.onnx.export(
+                module,
+                dummy,
+                str(tmp),
+                input_names=[INPUT_NAME],
+                output_names=[OUTPUT_NAME],
+                opset_version=opset,
+                dynamo=True,
+                dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
+                external_data=False,
+                verbose=False,
+            )
+        else:
+            torch.onnx.export(
+                module,
+                dummy,
+                str(tmp),
+                input_names=[INPUT_NAME],
+                output_names=[OUTPUT_NAME],
+                opset_version=opset,
+                dynamo=False,
+                dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            )
+    return module
+
+
+def onnx_session(path: str | os.PathLike[str], threads: int = 1):  # -> onnxruntime.InferenceSession
+    """A CPU onnxruntime session (``threads`` intra-op threads; 1 is the deployment setting)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(Path(path)), sess_options=opts, providers=["CPUExecutionProvider"])
+
+
+def check_parity(module: nn.Module, path: str | os.PathLike[str], n: int = 256, seed: int = 0) -> float:
+    """Max |torch - onnxruntime| over ``n`` random observations (N(0, 1) scaled by 3, float32)."""
+    sess = onnx_session(path)
+    obs_dim = int(sess.get_inputs()[0].shape[1])
+    obs = (3.0 * np.random.default_rng(seed).standard_normal((n, obs_dim))).astype(np.float32)
+    (onnx_out,) = sess.run([OUTPUT_NAME], {INPUT_NAME: obs})
+    with torch.no_grad():
+        ref = module.eval()(torch.from_numpy(obs)).numpy()
+    return float(np.max(np.abs(ref - onnx_out)))
