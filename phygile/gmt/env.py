@@ -1,0 +1,188 @@
+"""The GMT tracking environment as an rsl-rl 5.x :class:`~rsl_rl.env.VecEnv` (paper, GMT appendix; mjlab style).
+
+One :meth:`TrackingEnv.step` is one 50 Hz control step (paper, GMT appendix "Simulation Configuration":
+physics dt 0.005 s × decimation 4):
+
+1. actions → PD joint position targets ``q* = q_default + Δq_DR + action_scale · a`` (``Δq_DR`` is the
+   per-env joint default offset of the domain randomization; ``action_scale`` a constant 0.25 rad by
+   default, or a per-joint (29,) tensor such as mjlab's ``0.25 · effort_limit / stiffness``);
+2. due pushes (DR), one ``MujocoBatchSim.step``;
+3. reference time advances by one control step per env (frame = start frame + steps · dt · fps);
+4. rewards (paper, GMT appendix reward table), terminations and time-outs. Time-outs are the 10 s episode
+   limit **and** the end of the reference clip (the MDP's ``motion_ended``); they are reported in
+   ``extras["time_outs"]`` so PPO bootstraps them. Envs whose simulation diverged (the backend already
+   reset them to a fallback state) are counted, get reward 0 and are done (not a time-out);
+5. done envs are reset by reference state initialization: (clip, frame) from the sampler, the sim put
+   exactly on that reference state (``ref_to_sim_state`` → ``sim.reset``), push timers restarted;
+6. observations of the new state (policy 616, critic 748, future (5, 65)), as a ``TensorDict``.
+
+Everything is batched; the random streams (DR parameters/pushes, reset sampling, observation noise) come
+from generators seeded by ``seed``, so two envs with the same seed produce identical rollouts.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from phygile.gmt.config import GMTConfig, GMTIndices
+from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations
+from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
+from phygile.robot.g1 import G1, NUM_DOF
+from phygile.sim.mujoco_backend import MujocoBatchSim
+from phygile.sim.randomization import DomainRandConfig, DomainRandomizer
+from phygile.sim.state import SimState
+
+Tensor = torch.Tensor
+
+
+def mpjpe(state: SimState, ref: RefState, bodies: Tensor) -> Tensor:
+    """(E,) mean per-joint (body) position error in metres, global frame, over ``bodies``."""
+    return (state.body_pos[:, bodies] - ref.body_pos[:, bodies]).norm(dim=-1).mean(-1)
+
+
+class TrackingEnv(VecEnv):
+    """Batched G1 motion tracking on :class:`MujocoBatchSim` (rsl-rl ``VecEnv``; see the module docstring).
+
+    ``sampler`` picks (clip, start frame) at resets (default :class:`UniformSampler`, clip ∝ duration if
+    ``cfg.motion.weight_by_duration``). ``extras["log"]`` holds per-step means: ``Reward/<term>``,
+    ``Metrics/mpjpe`` (m), ``Metrics/diverged`` (count), ``Metrics/episode_length`` (s, of episodes that
+    ended this step; absent when none ended) and ``Termination/<reason>`` (fraction of envs).
+    """
+
+    def __init__(self, robot: G1, motion_lib: MotionLibrary, cfg: GMTConfig, num_envs: int,
+                 domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
+                 sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
+                 nthread: int = 0) -> None:
+        self.robot, self.motion_lib, self.cfg = robot, motion_lib, cfg
+        self.num_envs = int(num_envs)
+        self.num_actions = NUM_DOF
+        self.device = torch.device(device)
+        self.sim = MujocoBatchSim(robot, self.num_envs, nthread=nthread, device=self.device)
+        self.dt = self.sim.dt
+        self.max_episode_length = round(cfg.terminations.episode_length_s / self.dt)
+        self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(int(seed) + 1)
+        self.sampler: MotionSampler = sampler or UniformSampler(motion_lib, cfg.motion.weight_by_duration)
+        self.idx = GMTIndices.from_robot(robot, cfg, self.device)
+        self.joint_offset = self.domain_rand.joint_offset
+        self.action_scale = torch.as_tensor(action_scale, dtype=torch.float32, device=self.device)
+        self.default_targets = self.idx.default_dof + self.joint_offset  # (E, 29)
+        self._offsets = cfg.obs.command_offsets
+        self._frames_per_step = motion_lib.fps * self.dt
+
+        e, long = self.num_envs, {"dtype": torch.long, "device": self.device}
+        self.episode_length_buf = torch.zeros(e, **long)
+        self.clip = torch.zeros(e, **long)
+        self.start_frame = torch.zeros(e, **long)
+        self.actions = torch.zeros(e, NUM_DOF, device=self.device)
+        self.prev_actions = torch.zeros_like(self.actions)
+        start = self.sim.state()
+        self._reset_qpos = start.qpos.double().cpu().numpy()
+        self._reset_qvel = start.qvel.double().cpu().numpy()
+        self.num_diverged = 0
+        self._obs: TensorDict
+        self.reset()
+
+    # -- reference ------------------------------------------------------------------------------
+    @property
+    def frame(self) -> Tensor:
+        """(E,) current reference frame of every env (start frame + elapsed control steps)."""
+        steps = self.episode_length_buf.to(torch.float64) * self._frames_per_step
+        return self.start_frame + torch.round(steps).long()
+
+    def motion_ended(self) -> Tensor:
+        """(E,) bool: the reference reached its clip's last frame."""
+        return self.frame >= self.motion_lib.lengths[self.clip] - 1
+
+    def reference(self) -> RefState:
+        """(E, ...) reference at the current frame."""
+        return self.motion_lib.frames(self.clip, self.frame)
+
+    def _command(self) -> RefState:
+        return self.motion_lib.command_frames(self.clip, self.frame, self._offsets)
+
+    # -- resets ---------------------------------------------------------------------------------
+    def reset_envs(self, env_ids: Tensor) -> None:
+        """Reference state initialization of ``env_ids``: sample (clip, frame), put the sim on that reference."""
+        ids = env_ids.to(self.device).long().reshape(-1)
+        n = int(ids.numel())
+        if n == 0:
+            return
+        clip, frame = self.sampler.sample(n, generator=self.generator)
+        clip, frame = clip.to(self.device), frame.to(self.device)
+        self.clip[ids], self.start_frame[ids] = clip, frame
+        init = ref_to_sim_state(self.motion_lib.frames(clip, frame))
+        qpos, qvel = init.qpos.double().cpu().numpy(), init.qvel.double().cpu().numpy()
+        self.sim.reset(ids.cpu(), qpos, qvel)
+        np_ids = ids.cpu().numpy()
+        self._reset_qpos[np_ids], self._reset_qvel[np_ids] = qpos, qvel
+        self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)  # divergence → back to this start
+        self.domain_rand.pushes.reset(ids.cpu())
+        self.episode_length_buf[ids] = 0
+        self.actions[ids] = 0.0
+        self.prev_actions[ids] = 0.0
+
+    def reset(self) -> TensorDict:
+        """Reset every env and return the observations."""
+        self.reset_envs(torch.arange(self.num_envs, device=self.device))
+        self._obs = self._observe(self.sim.state())
+        return self._obs
+
+    def _observe(self, state: SimState) -> TensorDict:
+        obs = compute_observations(state, self._command(), self.actions, self.idx, self.cfg.obs,
+                                   generator=self.generator)
+        return TensorDict(obs, batch_size=[self.num_envs], device=self.device)
+
+    # -- VecEnv ---------------------------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def targets(self, actions: Tensor) -> Tensor:
+        """(E, 29) PD joint position targets of ``actions``."""
+        return self.default_targets + self.action_scale * actions
+
+    def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict[str, Any]]:
+        actions = actions.to(self.device, torch.float32)
+        # copy into the persistent buffers (never rebind: tensors made under torch.inference_mode, as in
+        # rsl-rl's rollout, could not be updated in place outside it later)
+        self.prev_actions.copy_(self.actions)
+        self.actions.copy_(actions)
+        self.domain_rand.push()
+        state, diverged = self.sim.step(self.targets(actions))
+        self.episode_length_buf += 1
+
+        ref = self.reference()
+        reward, terms = compute_rewards(state, ref, self.actions, self.prev_actions, self.idx, self.cfg.rewards)
+        terminated, time_out, reasons = compute_terminations(state, ref, self.idx, self.cfg.terminations,
+                                                             self.motion_ended())
+        time_out = (time_out | (self.episode_length_buf >= self.max_episode_length)) & ~terminated
+        ok = ~diverged
+        reward = torch.where(ok, reward, torch.zeros_like(reward))
+        terminated = terminated | diverged
+        time_out = time_out & ok
+        dones = terminated | time_out
+        err = mpjpe(state, ref, self.idx.tracked)
+        n_div = int(diverged.sum())
+        self.num_diverged += n_div
+
+        log: dict[str, Tensor | float] = {f"Reward/{k}": v.mean() for k, v in terms.items()}
+        okf = ok.float()
+        log["Metrics/mpjpe"] = (err * okf).sum() / okf.sum().clamp_min(1.0)
+        log["Metrics/diverged"] = float(n_div)
+        for k, v in reasons.items():
+            log[f"Termination/{k}"] = v.float().mean()
+        if bool(dones.any()):
+            log["Metrics/episode_length"] = self.episode_length_buf[dones].float().mean() * self.dt
+        extras: dict[str, Any] = {"time_outs": time_out, "log": log, "mpjpe": err, "diverged": diverged,
+                                  "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
+
+        done_ids = dones.nonzero().reshape(-1)
+        if done_ids.numel():
+            self.reset_envs(done_ids)
+            state = self.sim.state()
+        self._obs = self._observe(state)
+        return self._obs, reward, dones, extras

@@ -1,0 +1,174 @@
+"""GMT tracking env (rsl-rl VecEnv) and PPO training entry point on tiny synthetic level-1 clips."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from tensordict import TensorDict
+
+from phygile.core import rotations as R
+from phygile.data.motion import MotionClip, write_motions
+from phygile.data.synth.library import generate_clip
+from phygile.gmt import GMTConfig, MotionLibrary, ref_to_sim_state
+from phygile.gmt.env import TrackingEnv
+from phygile.gmt.mdp import compute_rewards
+from phygile.gmt.train import GMTTrainConfig, latest_checkpoint, runner_config, select_clip_ids, train_gmt
+from phygile.sim.randomization import DomainRandConfig
+
+TRACKING = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel")
+
+
+@pytest.fixture(scope="module")
+def clips(robot) -> list[MotionClip]:
+    rng = np.random.default_rng(7)
+    stand, _ = generate_clip("stand", rng, robot, 30.0, 2.0, cid="stand_0")
+    wave, _ = generate_clip("wave", rng, robot, 30.0, 3.0, cid="wave_0")
+    return [stand, wave]
+
+
+@pytest.fixture(scope="module")
+def lib(robot, clips) -> MotionLibrary:
+    return MotionLibrary(robot, clips)
+
+
+@pytest.fixture(scope="module")
+def cfg() -> GMTConfig:
+    return GMTConfig()
+
+
+def _env(robot, lib, cfg, n: int = 4, seed: int = 0, dr: DomainRandConfig | None = None) -> TrackingEnv:
+    return TrackingEnv(robot, lib, cfg, n, dr or DomainRandConfig(), seed=seed, nthread=1)
+
+
+def _hold_reference(env: TrackingEnv) -> torch.Tensor:
+    """Actions whose PD targets are the reference joint positions of the next frame."""
+    ref = env.motion_lib.frames(env.clip, env.frame + 1)
+    return (ref.joint_pos - env.default_targets) / env.action_scale
+
+
+def test_vec_env_interface_and_shapes(robot, lib, cfg):
+    env = _env(robot, lib, cfg)
+    assert env.num_envs == 4 and env.num_actions == 29 and env.max_episode_length == 500
+    obs = env.get_observations()
+    assert isinstance(obs, TensorDict)
+    assert obs["policy"].shape == (4, 616) and obs["critic"].shape == (4, 748)
+    assert obs["future"].shape == (4, 5, 65)
+    obs, rew, dones, extras = env.step(torch.zeros(4, 29))
+    assert obs["policy"].shape == (4, 616) and rew.shape == (4,) and dones.shape == (4,)
+    assert extras["time_outs"].shape == (4,) and extras["time_outs"].dtype == torch.bool
+    log = extras["log"]
+    assert {f"Reward/{k}" for k in TRACKING} <= set(log)
+    assert {"Metrics/mpjpe", "Metrics/diverged"} <= set(log)
+    assert torch.isfinite(rew).all() and torch.isfinite(obs["policy"]).all()
+    assert (env.episode_length_buf[~dones] == 1).all()
+
+
+def test_reset_is_exactly_on_reference(robot, lib, cfg):
+    env = _env(robot, lib, cfg, n=6, dr=DomainRandConfig(enabled=False))
+    state, ref = env.sim.state(), env.reference()
+    assert torch.allclose(state.qpos, ref_to_sim_state(ref).qpos, atol=1e-5)
+    assert torch.allclose(state.body_pos, ref.body_pos, atol=1e-4)
+    zero = torch.zeros(6, 29)
+    _, terms = compute_rewards(state, ref, zero, zero, env.idx, cfg.rewards)
+    r = cfg.rewards
+    best = r.anchor_pos_w + r.anchor_ori_w + r.body_pos_w + r.body_ori_w + r.body_lin_vel_w + r.body_ang_vel_w
+    tracking = sum(terms[k] for k in TRACKING)
+    assert torch.allclose(tracking, torch.full((6,), best), atol=1e-3)
+    # holding the reference for one step keeps tracking close to perfect
+    _, _, dones, extras = env.step(_hold_reference(env))
+    assert not dones.any()
+    assert float(extras["mpjpe"].max()) < 0.05
+    assert sum(float(extras["log"][f"Reward/{k}"]) for k in TRACKING) > 0.8 * best
+
+
+def test_fallen_robot_terminates(robot, lib, cfg):
+    env = _env(robot, lib, cfg, dr=DomainRandConfig(enabled=False))
+    state = env.sim.state()
+    qpos, qvel = state.qpos.double().clone(), torch.zeros_like(state.qvel, dtype=torch.float64)
+    lying = R.quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.pi / 2)
+    qpos[1:, 2] = 0.15  # envs 1..3 lie on the ground, env 0 stays on the reference
+    qpos[1:, 3:7] = torch.as_tensor(lying)
+    env.sim.reset(torch.arange(1, 4), qpos[1:], qvel[1:])
+    _, _, dones, extras = env.step(_hold_reference(env))
+    assert dones.tolist() == [False, True, True, True]
+    assert extras["terminated"][1:].all() and not extras["time_outs"].any()
+    assert float(extras["log"]["Termination/root_z"]) == pytest.approx(0.75)
+    assert (env.episode_length_buf[1:] == 0).all()  # reset by reference state initialization
+    assert torch.allclose(env.sim.state().qpos[1:], ref_to_sim_state(env.reference()).qpos[1:], atol=1e-5)
+
+
+def test_step_inside_and_outside_inference_mode(robot, lib, cfg):
+    env = _env(robot, lib, cfg)
+    with torch.inference_mode():
+        for _ in range(3):
+            env.step(torch.ones(4, 29))
+    _, rew, _, _ = env.step(torch.zeros(4, 29))  # rsl-rl rollouts run in inference mode, evaluation may not
+    env.reset_envs(torch.arange(4))
+    assert torch.isfinite(rew).all() and (env.actions == 0).all()
+
+
+def test_motion_end_is_a_time_out(robot, lib, cfg):
+    env = _env(robot, lib, cfg, dr=DomainRandConfig(enabled=False))
+    env.start_frame[:] = lib.lengths[env.clip] - 2  # one step before the clip's last frame
+    _, _, dones, extras = env.step(torch.zeros(4, 29))
+    assert extras["time_outs"].all() and dones.all() and not extras["terminated"].any()
+
+
+def test_same_seed_same_rollout(robot, lib, cfg):
+    envs = [_env(robot, lib, cfg, seed=3) for _ in range(2)]
+    other = _env(robot, lib, cfg, seed=4)
+    assert not torch.equal(envs[0].get_observations()["policy"], other.get_observations()["policy"])
+    gen = torch.Generator().manual_seed(0)
+    acts = [torch.randn(4, 29, generator=gen) for _ in range(5)]
+    runs = []
+    for env in envs:
+        runs.append([(o["policy"].clone(), o["critic"].clone(), r.clone(), d.clone())
+                     for o, r, d, _ in (env.step(a) for a in acts)])
+    for a, b in zip(*runs, strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert torch.equal(x, y)
+
+
+def test_runner_config_plugs_actor_class():
+    cfg = GMTTrainConfig(actor_class="my.module:MoEActor", actor_kwargs={"num_experts": 3})
+    rc = runner_config(cfg)
+    assert rc["actor"]["class_name"] == "my.module:MoEActor" and rc["actor"]["num_experts"] == 3
+    assert rc["actor"]["obs_normalization"] and rc["critic"]["obs_normalization"]
+    a = rc["algorithm"]
+    assert (a["learning_rate"], a["desired_kl"], a["entropy_coef"], a["schedule"]) == (1e-3, 0.01, 0.005, "adaptive")
+    assert rc["num_steps_per_env"] == 24 and a["num_learning_epochs"] == 5 and a["num_mini_batches"] == 4
+    assert GMTTrainConfig.from_params({"levels": [1]}).levels == (1,)
+    with pytest.raises(KeyError):
+        GMTTrainConfig.from_params({"nope": 1})
+
+
+def test_train_writes_checkpoint_and_resumes(robot, clips, cfg, tmp_path):
+    motions, difficulty = tmp_path / "motions.parquet", tmp_path / "difficulty.parquet"
+    hard = replace(clips[1], clip_id="hard_0")
+    write_motions(motions, [*clips, hard])
+    pd.DataFrame({"clip_id": ["stand_0", "wave_0", "hard_0"], "level": [1, 1, 11],
+                  "excluded": [False, False, True]}).to_parquet(difficulty)
+    assert select_clip_ids(difficulty, (1, 2, 11), (11, 12)) == ["stand_0", "wave_0"]
+    tc = GMTTrainConfig(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
+                        num_mini_batches=2, actor_hidden_dims=(32,), critic_hidden_dims=(32,), eval_steps=10,
+                        nthread=1)
+    out, live = tmp_path / "run", tmp_path / "live"
+    m1 = train_gmt(tc, cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live)
+    assert (m1["start_iteration"], m1["end_iteration"], m1["num_clips"]) == (0, 2, 2)
+    assert latest_checkpoint(out) == (out / "model_1.pt", 1)
+    assert {"episode_length_s", "mpjpe_m"} <= set(m1["baseline"]) and m1["trained"]["mpjpe_m"] > 0
+    assert "Metrics/mpjpe" in m1["last"] and "Reward/body_pos" in m1["last"]
+    assert json.loads((out / "metrics.json").read_text())["end_iteration"] == 2
+    assert (live / "plots" / "metrics" / "Metrics" / "mpjpe.tsv").is_file()
+    m2 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live)
+    assert (m2["start_iteration"], m2["end_iteration"], m2["iterations_run"]) == (2, 3, 1)
+    assert latest_checkpoint(out) == (out / "model_2.pt", 2)
+    assert torch.load(out / "model_2.pt", weights_only=True)["iter"] == 2
+    assert m2["baseline"] == m1["baseline"]  # seeded initialization + seeded evaluation env
+    m3 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out)
+    assert m3["iterations_run"] == 0 and latest_checkpoint(out) == (out / "model_2.pt", 2)
