@@ -106,6 +106,10 @@ def test_generator_training_resumes_exactly(run_dir, tmp_path):
     a = torch.load(tmp_path / "full" / "generator.pt", weights_only=True)
     b = torch.load(tmp_path / "resumed" / "generator.pt", weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # rerunning a finished run trains nothing and reports the same figures (no NaN in the summary)
+    rerun = _train(run_dir, tmp_path / "full", 6)
+    assert rerun["resumed_from"] == 6 and rerun["final_loss"] == full["final_loss"]
+    assert rerun["val_x0_mse"] == pytest.approx(full["val_x0_mse"])
     # a checkpoint made with other params is not resumed
     assert _train(run_dir, tmp_path / "resumed", 4, lr=1e-3)["resumed_from"] == 0
 

@@ -106,6 +106,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     paths.out.mkdir(parents=True, exist_ok=True)
     ckpt_path = paths.out / "ckpt.pt"
     start = 0
+    logs: dict[str, float] = {}
     state = load_checkpoint(ckpt_path, sig)
     if state is not None:
         model.load_state_dict(state["model"])
@@ -113,9 +114,9 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         restore_rng(rng, state["numpy_rng"])
         torch.set_rng_state(state["torch_rng"])
         start = int(state["step"])
+        logs = {k: float(v) for k, v in state.get("logs", {}).items()}
     live = _live(paths.live, resume=start > 0)
     model.train()
-    logs: dict[str, float] = {}
     history: list[dict[str, float]] = []
     val_loss = math.nan
     bar = tqdm(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
@@ -144,14 +145,16 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         if done % tcfg.ckpt_every == 0 or done == tcfg.steps:
             save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
-                                        "torch_rng": torch.get_rng_state()})
+                                        "torch_rng": torch.get_rng_state(), "logs": dict(logs)})
     if live is not None:
         live.end()
+    if val_batch is not None:
+        val_loss = _val_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     fps = float(load_clips(paths.features)["fps"].iloc[0])
     save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
     return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
-            "final_loss": logs.get("loss", math.nan), "final_x0_mse": logs.get("x0_mse", math.nan),
-            "val_x0_mse": val_loss, "parameters": sum(p.numel() for p in model.parameters()),
+            "final_loss": logs.get("loss"), "final_x0_mse": logs.get("x0_mse"),
+            "val_x0_mse": None if math.isnan(val_loss) else val_loss, "parameters": sum(p.numel() for p in model.parameters()),
             "moe_enabled": gcfg.moe_enabled}
 
 
