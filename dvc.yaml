@@ -119,9 +119,11 @@ stages:
             cache: false
         - metrics/train_diffusion/${item}/metrics.json:
             cache: false
+            persist: true
       plots:
         - metrics/train_diffusion/${item}/plots/metrics:
             cache: false
+            persist: true     # a resumed run appends to its curves
             x: step
 
   train_evaluator:

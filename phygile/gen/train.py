@@ -146,10 +146,15 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
             save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
                                         "torch_rng": torch.get_rng_state(), "logs": dict(logs)})
-    if live is not None:
-        live.end()
     if val_batch is not None:
         val_loss = _val_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
+    if live is not None:
+        if start >= tcfg.steps:  # nothing ran in this call: still leave the final figures in the live folder
+            live.step = tcfg.steps
+            for k, v in {**logs, "val_x0_mse": val_loss}.items():
+                if not math.isnan(v):
+                    live.log_metric(f"train_diffusion/{k}", v)
+        live.end()
     fps = float(load_clips(paths.features)["fps"].iloc[0])
     save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
     return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
