@@ -3,6 +3,7 @@ stages:
     cmd: python stages/synthesize.py --out data/raw/synth --metrics metrics/synth.json
     deps:
       - stages/synthesize.py
+      - phygile/cli.py
       - phygile/data/synth
       - phygile/data/motion.py
       - phygile/data/captions.py
@@ -24,6 +25,7 @@ stages:
     cmd: python stages/ingest.py --out data/processed/motions.parquet --report data/processed/ingest_report.json
     deps:
       - stages/ingest.py
+      - phygile/cli.py
       - data/raw/synth
       - phygile/data/ingest.py
       - phygile/data/formats.py
@@ -44,6 +46,7 @@ stages:
     cmd: python stages/features.py --motions data/processed/motions.parquet --out data/processed/features --stats data/processed/feature_stats.json
     deps:
       - stages/features.py
+      - phygile/cli.py
       - data/processed/motions.parquet
       - phygile/features
       - phygile/data/motion.py
@@ -61,6 +64,7 @@ stages:
     cmd: python stages/label.py --motions data/processed/motions.parquet --manifest data/raw/synth/manifest.json --out data/processed/difficulty.parquet --metrics metrics/label.json
     deps:
       - stages/label.py
+      - phygile/cli.py
       - data/processed/motions.parquet
       - data/raw/synth
       - phygile/label
@@ -79,6 +83,7 @@ stages:
     cmd: python stages/tags.py --motions data/processed/motions.parquet --out data/processed/asfo.parquet --stats data/processed/tag_stats.json --plot metrics/tag_frequency.csv
     deps:
       - stages/tags.py
+      - phygile/cli.py
       - data/processed/motions.parquet
       - phygile/asfo/oversampling.py
       - phygile/asfo/stage.py
@@ -98,6 +103,7 @@ stages:
       cmd: python stages/train_diffusion.py --variant ${item} --data data/processed --out models/gen/${item} --live metrics/train_diffusion/${item} --summary metrics/train_diffusion_${item}.json
       deps:
         - stages/train_diffusion.py
+        - phygile/cli.py
         - data/processed/features
         - data/processed/feature_stats.json
         - data/processed/motions.parquet
@@ -130,6 +136,7 @@ stages:
     cmd: python stages/train_evaluator.py --motions data/processed/motions.parquet --features data/processed/features --out models/evaluator --metrics metrics/evaluator.json --live metrics/train_evaluator
     deps:
       - stages/train_evaluator.py
+      - phygile/cli.py
       - data/processed/motions.parquet
       - data/processed/features
       - phygile/eval/evaluator.py
@@ -156,6 +163,7 @@ stages:
     cmd: python stages/eval_generation.py --evaluator models/evaluator/evaluator.pt --model ours=models/gen/ours --model no_tpmoe=models/gen/no_tpmoe --features data/processed/features --motions data/processed/motions.parquet --metrics metrics/generation.json --table metrics/generation.md
     deps:
       - stages/eval_generation.py
+      - phygile/cli.py
       - models/evaluator
       - models/gen/ours
       - models/gen/no_tpmoe
