@@ -91,29 +91,12 @@ def export_policy_onnx(
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
         if dynamo:
-            torch.onnx.export(
-                module,
-                dummy,
-                str(tmp),
-                input_names=[INPUT_NAME],
-                output_names=[OUTPUT_NAME],
-                opset_version=opset,
-                dynamo=True,
-                dynamic_shapes={"obs": {0: torch.export.Dim("batch")}},
-                external_data=False,
-                verbose=False,
-            )
+            shape_args = {"dynamic_shapes": {"obs": {0: torch.export.Dim("batch")}}, "external_data": False,
+                          "verbose": False}
         else:
-            torch.onnx.export(
-                module,
-                dummy,
-                str(tmp),
-                input_names=[INPUT_NAME],
-                output_names=[OUTPUT_NAME],
-                opset_version=opset,
-                dynamo=False,
-                dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-            )
+            shape_args = {"dynamic_axes": {INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}}
+        torch.onnx.export(module, dummy, str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
+                          opset_version=opset, dynamo=dynamo, **shape_args)
     return module
 
 
