@@ -183,6 +183,87 @@ stages:
       - metrics/generation.md:
           cache: false
 
+  train_gmt:
+    cmd: python stages/train_gmt.py --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --out models/gmt --live metrics/train_gmt --metrics metrics/train_gmt.json
+    deps:
+      - stages/train_gmt.py
+      - phygile/cli.py
+      - data/processed/motions.parquet
+      - data/processed/difficulty.parquet
+      - data/processed/features/clips.parquet
+      - phygile/gmt
+      - phygile/sim
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/data/motion.py
+      - phygile/data/ingest.py
+      - phygile/core
+    params:
+      - gmt
+      - domain_rand
+      - train_gmt
+      - robot
+    outs:
+      - models/gmt/checkpoints:
+          persist: true     # rsl-rl checkpoints: a killed run resumes (checkpoints of other params are dropped)
+      - models/gmt/policy.pt
+    metrics:
+      - metrics/train_gmt.json:
+          cache: false
+      - metrics/train_gmt/metrics.json:
+          cache: false
+          persist: true
+    plots:
+      - metrics/train_gmt/plots/metrics:
+          cache: false
+          persist: true
+          x: step
+
+  eval_tracking:
+    cmd: python stages/eval_tracking.py --policy models/gmt/policy.pt --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --rollouts rollouts --metrics metrics/tracking.json --clips metrics/tracking_clips.json --table metrics/tracking.md
+    deps:
+      - stages/eval_tracking.py
+      - phygile/cli.py
+      - models/gmt/policy.pt
+      - data/processed/motions.parquet
+      - data/processed/difficulty.parquet
+      - data/processed/features/clips.parquet
+      - phygile/gmt
+      - phygile/sim
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/data/motion.py
+      - phygile/data/ingest.py
+      - phygile/core
+    params:
+      - gmt
+      - domain_rand
+      - eval_tracking
+      - robot
+    outs:
+      - rollouts
+      - metrics/tracking_clips.json:
+          cache: false
+      - metrics/tracking.md:
+          cache: false
+    metrics:
+      - metrics/tracking.json:
+          cache: false
+
+  export_onnx:
+    cmd: python stages/export_onnx.py --policy models/gmt/policy.pt --out models/gmt/policy.onnx --metrics metrics/export_onnx.json
+    deps:
+      - stages/export_onnx.py
+      - phygile/cli.py
+      - models/gmt/policy.pt
+      - phygile/gmt/export.py
+      - phygile/gmt/train.py
+    outs:
+      - models/gmt/policy.onnx
+    metrics:
+      - metrics/export_onnx.json:
+          cache: false
+
 plots:
   - tag_frequency:
       template: bar_horizontal
@@ -190,3 +271,10 @@ plots:
       y:
         metrics/tag_frequency.csv: [before, after]
       title: ASFO tag frequency before and after oversampling
+  - train_gmt_curves:
+      template: linear
+      x: step
+      y:
+        metrics/train_gmt/plots/metrics/Train/mean_episode_length.tsv: mean_episode_length
+        metrics/train_gmt/plots/metrics/Metrics/mpjpe.tsv: mpjpe
+      title: GMT training (episode length in steps, MPJPE in m)

@@ -184,6 +184,70 @@ def cmd_eval_generation(args: argparse.Namespace) -> int:
     return 0
 
 
+GMT_TIMING_KEYS = ("train_time_s", "iterations_per_s", "env_steps_per_s")
+
+
+def _gmt_configs(params: dict):
+    from phygile.gmt import GMTConfig
+    from phygile.sim.randomization import DomainRandConfig
+
+    return GMTConfig.from_params(section(params, "gmt")), DomainRandConfig.from_params(section(params, "domain_rand"))
+
+
+def cmd_train_gmt(args: argparse.Namespace) -> int:
+    from phygile.gmt.train import GMTTrainConfig, train_gmt
+
+    params = load_params(args.params)
+    cfg = GMTTrainConfig.from_params(section(params, "train_gmt"))
+    gmt_cfg, dr_cfg = _gmt_configs(params)
+    metrics = train_gmt(cfg, gmt_cfg, dr_cfg, _robot(params), args.motions, args.difficulty, args.out,
+                        live_dir=args.live, features_dir=args.features)
+    timing = {k: metrics.pop(k) for k in GMT_TIMING_KEYS if k in metrics}
+    write_json(args.metrics, metrics)
+    b, t = metrics["baseline"], metrics["trained"]
+    print(f"train_gmt: {metrics['iterations_run']} iterations ({timing}); episode {b['episode_length_s']:.2f} s -> "
+          f"{t['episode_length_s']:.2f} s, MPJPE {b['mpjpe_m']:.3f} -> {t['mpjpe_m']:.3f} m, falls/s "
+          f"{b['falls_per_s']:.2f} -> {t['falls_per_s']:.2f}")
+    return 0
+
+
+def cmd_eval_tracking(args: argparse.Namespace) -> int:
+    from phygile.core.io import write_text
+    from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_tracking, markdown_table, zero_action_policy
+    from phygile.gmt.train import load_policy
+
+    params = load_params(args.params)
+    cfg = TrackingEvalConfig.from_params(section(params, "eval_tracking"))
+    gmt_cfg, dr_cfg = _gmt_configs(params)
+    actor, meta = load_policy(args.policy)
+    policies = {"trained": lambda obs: actor(obs), "zero_action": zero_action_policy}
+    result = evaluate_tracking(cfg, gmt_cfg, dr_cfg, _robot(params), policies, args.motions, args.difficulty,
+                               args.features, rollout_dir=args.rollouts, action_scale=meta["action_scale"])
+    per_clip = {k: result[k].pop("per_clip") for k in policies}
+    write_json(args.clips, {"clips": result.pop("clips"), **per_clip})
+    write_json(args.metrics, result)
+    table = markdown_table(result, {"trained": "GMT (PPO, MLP)", "zero_action": "Zero action"})
+    write_text(args.table, f"# Motion tracking ({cfg.split} split)\n\n" + table)
+    print(table)
+    return 0
+
+
+def cmd_export_onnx(args: argparse.Namespace) -> int:
+    from phygile.gmt.export import check_parity, export_policy_onnx
+    from phygile.gmt.train import load_policy
+
+    actor, meta = load_policy(args.policy)
+    obs_dim = int(sum(meta["obs_shapes"][g][0] for g in meta["obs_groups"]["actor"]))
+    module = export_policy_onnx(actor, None, obs_dim, args.out)
+    parity = check_parity(module, args.out)
+    if parity >= 1e-5:
+        raise SystemExit(f"export-onnx: {args.out} differs from the torch policy by {parity:.2e} (>= 1e-5)")
+    write_json(args.metrics, {"obs_dim": obs_dim, "num_actions": meta["num_actions"], "iteration": meta["iteration"],
+                              "parity_max_abs": parity})
+    print(f"export-onnx: {args.out} (obs {obs_dim}, parity {parity:.1e})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="phygile", description=__doc__)
     p.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
@@ -257,6 +321,32 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--metrics", default="metrics/generation.json")
     s.add_argument("--table", default="metrics/generation.md")
     s.set_defaults(func=cmd_eval_generation)
+
+    s = sub.add_parser("train-gmt", help="PPO training of the general motion tracker (rsl-rl, MuJoCo batch)")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--difficulty", default="data/processed/difficulty.parquet")
+    s.add_argument("--features", default="data/processed/features", help="for the train/val/test split")
+    s.add_argument("--out", default="models/gmt")
+    s.add_argument("--live", default=None, help="dvclive directory")
+    s.add_argument("--metrics", default="metrics/train_gmt.json")
+    s.set_defaults(func=cmd_train_gmt)
+
+    s = sub.add_parser("eval-tracking", help="MPJPE / MPJAE / MPJVE / success per level, MCAP rollouts")
+    s.add_argument("--policy", default="models/gmt/policy.pt")
+    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--difficulty", default="data/processed/difficulty.parquet")
+    s.add_argument("--features", default="data/processed/features")
+    s.add_argument("--rollouts", default="rollouts", help="directory for <policy>.mcap")
+    s.add_argument("--metrics", default="metrics/tracking.json")
+    s.add_argument("--clips", default="metrics/tracking_clips.json", help="per-clip results")
+    s.add_argument("--table", default="metrics/tracking.md")
+    s.set_defaults(func=cmd_eval_tracking)
+
+    s = sub.add_parser("export-onnx", help="policy.pt -> ONNX (normalizer baked in), parity-checked")
+    s.add_argument("--policy", default="models/gmt/policy.pt")
+    s.add_argument("--out", default="models/gmt/policy.onnx")
+    s.add_argument("--metrics", default="metrics/export_onnx.json")
+    s.set_defaults(func=cmd_export_onnx)
     return p
 
 

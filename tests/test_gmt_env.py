@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 
 import numpy as np
@@ -17,7 +16,14 @@ from phygile.data.synth.library import generate_clip
 from phygile.gmt import GMTConfig, MotionLibrary, ref_to_sim_state
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mdp import compute_rewards
-from phygile.gmt.train import GMTTrainConfig, latest_checkpoint, runner_config, select_clip_ids, train_gmt
+from phygile.gmt.train import (
+    GMTTrainConfig,
+    latest_checkpoint,
+    load_policy,
+    runner_config,
+    select_clip_ids,
+    train_gmt,
+)
 from phygile.sim.randomization import DomainRandConfig
 
 TRACKING = ("anchor_pos", "anchor_ori", "body_pos", "body_ori", "body_lin_vel", "body_ang_vel")
@@ -147,28 +153,129 @@ def test_runner_config_plugs_actor_class():
         GMTTrainConfig.from_params({"nope": 1})
 
 
-def test_train_writes_checkpoint_and_resumes(robot, clips, cfg, tmp_path):
-    motions, difficulty = tmp_path / "motions.parquet", tmp_path / "difficulty.parquet"
+@pytest.fixture(scope="module")
+def train_files(clips, tmp_path_factory):
+    d = tmp_path_factory.mktemp("gmt_data")
+    motions, difficulty, features = d / "motions.parquet", d / "difficulty.parquet", d / "features"
     hard = replace(clips[1], clip_id="hard_0")
-    write_motions(motions, [*clips, hard])
-    pd.DataFrame({"clip_id": ["stand_0", "wave_0", "hard_0"], "level": [1, 1, 11],
-                  "excluded": [False, False, True]}).to_parquet(difficulty)
-    assert select_clip_ids(difficulty, (1, 2, 11), (11, 12)) == ["stand_0", "wave_0"]
-    tc = GMTTrainConfig(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
-                        num_mini_batches=2, actor_hidden_dims=(32,), critic_hidden_dims=(32,), eval_steps=10,
-                        nthread=1)
+    held = replace(clips[0], clip_id="stand_test")
+    write_motions(motions, [*clips, hard, held])
+    pd.DataFrame({"clip_id": ["stand_0", "wave_0", "hard_0", "stand_test"], "level": [1, 1, 11, 1],
+                  "excluded": [False, False, True, False]}).to_parquet(difficulty)
+    features.mkdir()
+    pd.DataFrame({"clip_id": ["stand_0", "wave_0", "hard_0", "stand_test"],
+                  "split": ["train", "train", "train", "test"]}).to_parquet(features / "clips.parquet")
+    return motions, difficulty, features
+
+
+TINY = GMTTrainConfig(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
+                      num_mini_batches=2, actor_hidden_dims=(32,), critic_hidden_dims=(32,), eval_steps=10, nthread=1)
+
+
+def test_select_clip_ids(train_files):
+    _motions, difficulty, features = train_files
+    assert select_clip_ids(difficulty, (1, 2, 11), (11, 12)) == ["stand_0", "stand_test", "wave_0"]
+    assert select_clip_ids(difficulty, (1, 2, 11), (11, 12), features, "train") == ["stand_0", "wave_0"]
+    assert select_clip_ids(difficulty, None, (), features, "test") == ["stand_test"]
+    assert select_clip_ids(difficulty, None, ()) == ["stand_0", "stand_test", "wave_0"]  # "excluded" never used
+
+
+def test_train_writes_checkpoint_and_resumes(robot, train_files, cfg, tmp_path):
+    motions, difficulty, features = train_files
+    tc = TINY
     out, live = tmp_path / "run", tmp_path / "live"
-    m1 = train_gmt(tc, cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live)
+    ck = out / "checkpoints"
+    m1 = train_gmt(tc, cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live, features_dir=features)
     assert (m1["start_iteration"], m1["end_iteration"], m1["num_clips"]) == (0, 2, 2)
-    assert latest_checkpoint(out) == (out / "model_1.pt", 1)
-    assert {"episode_length_s", "mpjpe_m"} <= set(m1["baseline"]) and m1["trained"]["mpjpe_m"] > 0
+    assert latest_checkpoint(ck) == (ck / "model_1.pt", 1)
+    assert {"episode_length_s", "mpjpe_m", "falls_per_s"} <= set(m1["baseline"]) and m1["trained"]["mpjpe_m"] > 0
     assert "Metrics/mpjpe" in m1["last"] and "Reward/body_pos" in m1["last"]
-    assert json.loads((out / "metrics.json").read_text())["end_iteration"] == 2
     assert (live / "plots" / "metrics" / "Metrics" / "mpjpe.tsv").is_file()
-    m2 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live)
+    actor, meta = load_policy(out / "policy.pt")
+    assert meta["iteration"] == 1 and meta["clip_ids"] == ["stand_0", "wave_0"] and meta["action_scale"] == 0.25
+    obs = TensorDict({"policy": torch.randn(3, 616), "critic": torch.randn(3, 748), "future": torch.randn(3, 5, 65)},
+                     batch_size=[3])
+    assert actor(obs).shape == (3, 29)
+
+    # a longer target resumes from the last checkpoint
+    m2 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live,
+                   features_dir=features)
     assert (m2["start_iteration"], m2["end_iteration"], m2["iterations_run"]) == (2, 3, 1)
-    assert latest_checkpoint(out) == (out / "model_2.pt", 2)
-    assert torch.load(out / "model_2.pt", weights_only=True)["iter"] == 2
+    assert latest_checkpoint(ck) == (ck / "model_2.pt", 2)
+    assert torch.load(ck / "model_2.pt", weights_only=True)["iter"] == 2
     assert m2["baseline"] == m1["baseline"]  # seeded initialization + seeded evaluation env
-    m3 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out)
-    assert m3["iterations_run"] == 0 and latest_checkpoint(out) == (out / "model_2.pt", 2)
+    m3 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out,
+                   features_dir=features)
+    assert m3["iterations_run"] == 0 and latest_checkpoint(ck) == (ck / "model_2.pt", 2)
+
+    # a checkpoint cut short by a kill is skipped, the previous one resumes
+    (ck / "model_2.pt").write_bytes(b"truncated")
+    m4 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out,
+                   features_dir=features)
+    assert (m4["start_iteration"], m4["iterations_run"]) == (2, 1)
+
+    # other settings: the old checkpoints are dropped and training starts afresh
+    m5 = train_gmt(replace(tc, iterations=1, learning_rate=5e-4), cfg, DomainRandConfig(), robot, motions, difficulty,
+                   out, features_dir=features)
+    assert (m5["start_iteration"], m5["iterations_run"]) == (0, 1)
+    assert latest_checkpoint(ck) == (ck / "model_0.pt", 0)
+
+
+def test_policy_file_is_checked(tmp_path):
+    bad = tmp_path / "x.pt"
+    torch.save({"format": "something else"}, bad)
+    with pytest.raises(ValueError, match="not a phygile GMT policy"):
+        load_policy(bad)
+
+
+def _feed_through(obs: TensorDict) -> torch.Tensor:
+    """A policy from observations alone: PD targets = the command's current reference joint positions."""
+    return obs["policy"][:, :29] / 0.25
+
+
+def test_sequential_sampler(lib):
+    from phygile.gmt import SequentialSampler
+
+    s = SequentialSampler(lib, [1, 0])
+    clip, frame = s.sample(3)
+    assert clip.tolist() == [1, 0, 1] and frame.tolist() == [0, 0, 0]
+    assert s.sample(1)[0].tolist() == [0]
+    with pytest.raises(ValueError):
+        SequentialSampler(lib, [5])
+
+
+def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
+    from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_tracking, markdown_table, zero_action_policy
+    from phygile.gmt.mcap_log import read_rollout, read_schemas
+
+    motions, difficulty, features = train_files
+    ec = TrackingEvalConfig(split="train", mcap_clips=1, max_envs=1, nthread=1)  # 2 clips in 2 batches of 1 env
+    policies = {"feed_through": _feed_through, "zero_action": zero_action_policy}
+    r = evaluate_tracking(ec, cfg, DomainRandConfig(), robot, policies, motions, difficulty, features, tmp_path / "roll")
+    assert r["num_clips"] == 2 and [c["clip_id"] for c in r["clips"]] == ["stand_0", "wave_0"]
+    for name in policies:
+        o = r[name]["overall"]
+        assert o["num_clips"] == 2 and set(r[name]["per_level"]) == {"1"}
+        assert 0.0 <= o["success_rate"] <= 1.0 and o["mpjpe"] > 0 and o["mpjpe_local"] <= o["mpjpe"] + 1e-9
+        assert sum(o["failures"].values()) == 2 - round(2 * o["success_rate"])
+        for row in r[name]["per_clip"].values():
+            assert row["end"] in ("time_out", "root_z", "anchor_ori", "ee_z", "diverged")
+            assert row["success"] == (row["end"] == "time_out") and 0 < row["tracked_fraction"] <= 1
+    # feeding the reference joints through beats holding the default pose on the waving clip
+    assert r["feed_through"]["per_clip"]["wave_0"]["mpjae"] < r["zero_action"]["per_clip"]["wave_0"]["mpjae"]
+    # deterministic
+    r2 = evaluate_tracking(ec, cfg, DomainRandConfig(), robot, {"zero_action": zero_action_policy}, motions, difficulty,
+                           features)
+    assert r2["zero_action"] == r["zero_action"]
+    # one MCAP file per policy with Foxglove schemas; the recorded clip's steps and its episode summary
+    path = tmp_path / "roll" / "zero_action.mcap"
+    schemas = read_schemas(path)
+    assert schemas["/tf"][0] == "foxglove.FrameTransforms" and schemas["/skeleton"][0] == "foxglove.SceneUpdate"
+    msgs = read_rollout(path)
+    first = r["zero_action"]["per_clip"]["stand_0"]
+    assert len(msgs["/tf"]) == round(first["tracked_s"] / 0.02)
+    assert len(msgs["/episode_metrics"]) == 1
+    assert msgs["/episode_metrics"][0]["metrics"]["mpjpe"] == pytest.approx(first["mpjpe"])
+    assert {"body_pos", "anchor_pos"} <= set(msgs["/reward_terms"][0]["terms"])
+    table = markdown_table(r, {"feed_through": "feed", "zero_action": "zero"})
+    assert table.count("\n") == 2 + 2 * 2 and "| zero | 1 | 2 |" in table

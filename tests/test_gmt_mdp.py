@@ -362,3 +362,30 @@ def test_config_from_params(robot) -> None:
         GMTConfig.from_params({"rewards": {"bogus": 1}})
     with pytest.raises(KeyError):
         GMTConfig.from_params({"bogus": 1})
+
+
+# ------------------------------------------------------------------------------- tracking errors
+def test_tracking_errors(lib, cfg, idx) -> None:
+    from phygile.gmt.mdp import tracking_errors
+
+    ref_cmd, state = _batch(lib, cfg)
+    ref = ref_cmd.select(0)
+    zero = tracking_errors(state, ref, idx)
+    for k, v in zero.items():
+        torch.testing.assert_close(v, torch.zeros(4), atol=1e-5, rtol=0, msg=k)
+    shift = torch.tensor([0.3, -0.4, 0.0])  # |shift| = 0.5 m
+    qpos, qvel = state.qpos.clone(), state.qvel.clone()
+    qpos[:, 7 + 5] += 0.29  # one of 29 joints off by 0.29 rad -> MPJAE 0.01
+    qvel[:, 6 + 7] += 2.9  # one joint 2.9 rad/s too fast -> MPJVE 0.1
+    moved = replace(state, body_pos=state.body_pos + shift, qpos=qpos, qvel=qvel)
+    e = tracking_errors(moved, ref, idx)
+    torch.testing.assert_close(e["mpjpe"], torch.full((4,), 0.5), atol=1e-5, rtol=0)
+    torch.testing.assert_close(e["mpjpe_local"], torch.zeros(4), atol=1e-5, rtol=0)  # the drift is removed
+    torch.testing.assert_close(e["mpjae"], torch.full((4,), 0.01), atol=1e-5, rtol=0)
+    torch.testing.assert_close(e["mpjve"], torch.full((4,), 0.1), atol=1e-5, rtol=0)
+    # one tracked body off by 0.14 m: both MPJPEs see 0.14 / 14 = 0.01 m
+    bp = state.body_pos.clone()
+    bp[:, int(idx.tracked[3]), 2] += 0.14
+    e1 = tracking_errors(replace(state, body_pos=bp), ref, idx)
+    torch.testing.assert_close(e1["mpjpe"], torch.full((4,), 0.01), atol=1e-5, rtol=0)
+    torch.testing.assert_close(e1["mpjpe_local"], torch.full((4,), 0.01), atol=1e-5, rtol=0)

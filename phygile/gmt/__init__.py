@@ -11,7 +11,14 @@ from phygile.gmt.config import (
     RewardConfig,
     TerminationConfig,
 )
-from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
+from phygile.gmt.motion_lib import (
+    MotionLibrary,
+    MotionSampler,
+    RefState,
+    SequentialSampler,
+    UniformSampler,
+    ref_to_sim_state,
+)
 
 __all__ = [
     "END_EFFECTORS",
@@ -25,6 +32,7 @@ __all__ = [
     "ObsConfig",
     "RefState",
     "RewardConfig",
+    "SequentialSampler",
     "TerminationConfig",
     "UniformSampler",
     "ref_to_sim_state",

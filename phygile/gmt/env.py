@@ -29,7 +29,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from phygile.gmt.config import GMTConfig, GMTIndices
-from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations
+from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, tracking_errors
 from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.mujoco_backend import MujocoBatchSim
@@ -37,11 +37,6 @@ from phygile.sim.randomization import DomainRandConfig, DomainRandomizer
 from phygile.sim.state import SimState
 
 Tensor = torch.Tensor
-
-
-def mpjpe(state: SimState, ref: RefState, bodies: Tensor) -> Tensor:
-    """(E,) mean per-joint (body) position error in metres, global frame, over ``bodies``."""
-    return (state.body_pos[:, bodies] - ref.body_pos[:, bodies]).norm(dim=-1).mean(-1)
 
 
 class TrackingEnv(VecEnv):
@@ -165,7 +160,8 @@ class TrackingEnv(VecEnv):
         terminated = terminated | diverged
         time_out = time_out & ok
         dones = terminated | time_out
-        err = mpjpe(state, ref, self.idx.tracked)
+        errors = tracking_errors(state, ref, self.idx)
+        err = errors["mpjpe"]
         n_div = int(diverged.sum())
         self.num_diverged += n_div
 
@@ -178,6 +174,7 @@ class TrackingEnv(VecEnv):
         if bool(dones.any()):
             log["Metrics/episode_length"] = self.episode_length_buf[dones].float().mean() * self.dt
         extras: dict[str, Any] = {"time_outs": time_out, "log": log, "mpjpe": err, "diverged": diverged,
+                                  "errors": errors, "reward_terms": terms, "reasons": reasons,
                                   "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
 
         done_ids = dones.nonzero().reshape(-1)

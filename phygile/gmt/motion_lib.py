@@ -189,3 +189,23 @@ class UniformSampler:
         u = torch.rand(n, generator=generator, dtype=torch.float64, device=self.lengths.device)
         frame = (u * self.lengths[clip]).long().clamp_max(self.lengths[clip] - 1)
         return clip, frame
+
+
+class SequentialSampler:
+    """Clips in a fixed order, each from its first frame (evaluation: env i of the first reset gets ``order[i]``).
+
+    Every call continues the cycle through ``order`` (default: all clips), so later resets replay clips.
+    """
+
+    def __init__(self, lib: MotionLibrary, order: Sequence[int] | None = None) -> None:
+        ids = list(range(lib.num_clips)) if order is None else [int(i) for i in order]
+        if not ids or min(ids) < 0 or max(ids) >= lib.num_clips:
+            raise ValueError(f"order must hold clip indices in [0, {lib.num_clips})")
+        self.order = torch.tensor(ids, dtype=torch.long, device=lib.device)
+        self._next = 0
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        k = (self._next + torch.arange(n, device=self.order.device)) % self.order.numel()
+        self._next = (self._next + n) % self.order.numel()
+        clip = self.order[k]
+        return clip, torch.zeros_like(clip)

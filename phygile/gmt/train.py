@@ -4,11 +4,15 @@
 levels, an rsl-rl ``OnPolicyRunner`` (actor resolved by ``class_name``, so a mixture-of-experts actor can
 replace the MLP without touching this code), and trains to ``iterations`` **total** iterations:
 
-* checkpoints are rsl-rl's own ``model_<it>.pt`` in ``out_dir`` (``it`` = index of the last completed
-  iteration, every ``save_interval`` and at the end);
-* if ``out_dir`` already holds checkpoints, the latest is loaded (``torch.load(weights_only=True)``; the
-  rsl-rl checkpoint holds only state dicts and ints) and training continues at ``it + 1``; a call
-  whose target is already reached trains nothing;
+* checkpoints are rsl-rl's own ``model_<it>.pt`` in ``out_dir/checkpoints`` (``it`` = index of the last
+  completed iteration, every ``save_interval`` and at the end), next to ``signature.json`` (the hash of
+  every setting that shapes the run except ``iterations``);
+* if the checkpoints were made with the same signature, the latest readable one is loaded
+  (``torch.load(weights_only=True)``; the rsl-rl checkpoint holds only state dicts and ints) and training
+  continues at ``it + 1`` (raising ``iterations`` extends a finished run; a call whose target is already
+  reached trains nothing); checkpoints of other settings are deleted and training starts afresh;
+* the final actor is written atomically to ``out_dir/policy.pt`` (:func:`save_policy`), the input of
+  ``eval_tracking`` and ``export-onnx``;
 * the freshly initialized policy (seeded) and the trained one are evaluated deterministically (action =
   mean) for ``eval_steps`` steps on an identically seeded evaluation env: mean episode length, MPJPE;
 * with ``live_dir``, every iteration's reward terms, episode length and MPJPE go to dvclive (through an
@@ -34,15 +38,18 @@ from typing import Any
 import pandas as pd
 import torch
 from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import resolve_class
 from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
+from phygile.core.checkpoint import config_signature, save_checkpoint
+from phygile.core.io import write_json
 from phygile.core.params import from_params
 from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary
-from phygile.robot.g1 import G1
+from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
 
 _CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -62,6 +69,7 @@ class GMTTrainConfig:
     seed: int = 0
     levels: tuple[int, ...] = (1, 2)
     exclude_levels: tuple[int, ...] = (11, 12)
+    split: str | None = "train"  # clips of this feature split only (None: every split)
     max_clips: int | None = None  # first N matching clips (None: all)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = 24
@@ -177,11 +185,19 @@ def latest_checkpoint(out_dir: str | Path) -> tuple[Path, int] | None:
     return path, it
 
 
-def select_clip_ids(difficulty_path: str | Path, levels: tuple[int, ...], exclude_levels: tuple[int, ...]) -> list[str]:
-    """Clip ids of the chosen difficulty levels (``difficulty.parquet``), minus excluded clips/levels."""
+def select_clip_ids(difficulty_path: str | Path, levels: tuple[int, ...] | None, exclude_levels: tuple[int, ...],
+                    features_dir: str | Path | None = None, split: str | None = None) -> list[str]:
+    """Clip ids of the chosen difficulty levels (``difficulty.parquet``; ``levels=None``: all), minus excluded
+    clips/levels, restricted to one feature ``split`` (``features_dir/clips.parquet``) when both are given."""
     d = pd.read_parquet(difficulty_path, columns=["clip_id", "level", "excluded"])
-    keep = d["level"].isin(levels) & ~d["level"].isin(exclude_levels) & ~d["excluded"].astype(bool)
-    return sorted(d.loc[keep, "clip_id"].astype(str))
+    keep = ~d["level"].isin(exclude_levels) & ~d["excluded"].astype(bool)
+    if levels is not None:
+        keep &= d["level"].isin(levels)
+    ids = set(d.loc[keep, "clip_id"].astype(str))
+    if features_dir is not None and split is not None:
+        clips = pd.read_parquet(Path(features_dir) / "clips.parquet", columns=["clip_id", "split"])
+        ids &= set(clips.loc[clips["split"] == split, "clip_id"].astype(str))
+    return sorted(ids)
 
 
 @torch.inference_mode()
@@ -190,7 +206,9 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
 
     Returns mean episode length (s; episodes still running at the end count with their length so far, so
     it is a lower bound when few end), MPJPE (m, per step and env, 14 tracked bodies, global), mean reward
-    per step, the number of failures (terminations) and time-outs, and the number of diverged envs.
+    per step, the number of failures (terminations) and time-outs, the failures per env-second of
+    simulated time (``falls_per_s``, the survival figure that does not depend on where clips end) and the
+    number of diverged envs.
     """
     obs = env.reset()
     lengths: list[torch.Tensor] = []
@@ -213,6 +231,7 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
         "mpjpe_m": err_sum / n,
         "reward_per_step": rew_sum / n,
         "failures": float(fails),
+        "falls_per_s": fails / (n * env.num_envs * env.dt),
         "time_outs": float(time_outs),
         "diverged": float(diverged),
         "steps": float(steps),
@@ -220,34 +239,93 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
     }
 
 
-def _policy_fn(runner: OnPolicyRunner) -> Callable[[TensorDict], torch.Tensor]:
-    model = runner.alg.get_policy()
-
+def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Callable[[TensorDict], torch.Tensor]:
     def act(obs: TensorDict) -> torch.Tensor:
-        return model(obs.to(runner.device))  # stochastic_output=False: the mean
+        return actor(obs.to(device))  # stochastic_output=False: the mean
 
     return act
 
 
+# -- policy file -------------------------------------------------------------------------------------------------
+def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainConfig, obs: TensorDict,
+                iteration: int, extra: dict[str, Any] | None = None) -> None:
+    """Write the actor (state dict + how to rebuild it) atomically; loadable with ``weights_only=True``."""
+    rc = runner_config(train_cfg)
+    state = {
+        "format": "phygile.gmt.policy/1",
+        "actor_cfg": rc["actor"],
+        "obs_groups": rc["obs_groups"],
+        "obs_shapes": {k: list(obs[k].shape[1:]) for k in obs.keys()},
+        "num_actions": int(NUM_DOF),
+        "action_scale": float(train_cfg.action_scale),
+        "iteration": int(iteration),
+        "actor_state_dict": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
+        **(extra or {}),
+    }
+    save_checkpoint(path, state)
+
+
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
+    """(actor in eval mode, the file's metadata) from :func:`save_policy`'s file (``weights_only=True``)."""
+    state = torch.load(path, map_location=device, weights_only=True)
+    if state.get("format") != "phygile.gmt.policy/1":
+        raise ValueError(f"{path}: not a phygile GMT policy file (format {state.get('format')!r})")
+    cls, kw = resolve_class(state["actor_cfg"])
+    dummy = TensorDict({k: torch.zeros(1, *s) for k, s in state["obs_shapes"].items()}, batch_size=[1])
+    actor = cls(dummy, state["obs_groups"], "actor", state["num_actions"], **kw).to(device)
+    actor.load_state_dict(state.pop("actor_state_dict"))
+    actor.eval()
+    return actor, state
+
+
+# -- resume ------------------------------------------------------------------------------------------------------
+def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str]) -> str:
+    """Hash of everything that shapes a training run except its length (``iterations``) and logging."""
+    skip = {"iterations", "save_interval", "quiet", "eval_steps", "eval_envs", "nthread"}
+    train = {k: v for k, v in asdict(cfg).items() if k not in skip}
+    return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids)
+
+
+def _resume_point(ckpt_dir: Path, signature: str) -> tuple[dict[str, Any], int] | None:
+    """(state, iteration) of the newest readable checkpoint of this signature; clears other runs' files."""
+    sig_file = ckpt_dir / "signature.json"
+    same = sig_file.is_file() and json.loads(sig_file.read_text()).get("signature") == signature
+    if not same:
+        for f in ckpt_dir.glob("model_*.pt"):
+            f.unlink()
+        write_json(sig_file, {"signature": signature})
+        return None
+    found = sorted(((int(m.group(1)), f) for f in ckpt_dir.glob("model_*.pt") if (m := _CKPT.match(f.name))),
+                   reverse=True)
+    for it, f in found:
+        try:
+            return torch.load(f, map_location="cpu", weights_only=True), it
+        except Exception:  # a file cut short by a kill during rsl-rl's (non-atomic) save
+            f.unlink()
+    return None
+
+
 def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
               motions_path: str | Path, difficulty_path: str | Path, out_dir: str | Path,
-              live_dir: str | Path | None = None) -> dict[str, Any]:
+              live_dir: str | Path | None = None, features_dir: str | Path | None = None) -> dict[str, Any]:
     """Train (or resume training of) the GMT with PPO; returns metrics (see the module docstring).
 
-    Metrics: ``baseline``/``trained`` (:func:`evaluate_policy`), ``start_iteration``, ``end_iteration``
-    (iterations completed in total), ``iterations_run``, ``iterations_per_s``, ``train_time_s``,
-    ``checkpoint``, ``num_clips`` and ``last`` (the last iteration's logged scalars). Also written to
-    ``out_dir/metrics.json``.
+    Clips: ``cfg.levels`` of ``difficulty.parquet`` (minus excluded), of ``cfg.split`` when ``features_dir``
+    is given. Metrics: ``baseline`` (the seeded untrained policy) / ``trained`` (:func:`evaluate_policy`),
+    ``start_iteration``, ``end_iteration`` (iterations completed in total), ``iterations_run``,
+    ``iterations_per_s``, ``env_steps_per_s``, ``train_time_s``, ``num_clips`` and ``last`` (the last
+    iteration's logged scalars).
     """
     torch.set_num_threads(max(1, cfg.torch_threads))
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels)
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split)
     if cfg.max_clips is not None:
         ids = ids[: cfg.max_clips]
     clips = read_motions(motions_path, ids)
     if not clips:
-        raise ValueError(f"no clips for levels {cfg.levels} in {difficulty_path}")
+        raise ValueError(f"no clips for levels {cfg.levels} (split {cfg.split}) in {difficulty_path}")
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
 
     def make_env(num_envs: int, seed: int) -> TrackingEnv:
@@ -258,21 +336,21 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     env = make_env(cfg.num_envs, cfg.seed)
     eval_envs = cfg.eval_envs or cfg.num_envs
     eval_seed = cfg.seed + 10_000
-    resume = latest_checkpoint(out)
+    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, ids))
     MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
     MetricsWriter.resume = resume is not None
     MetricsWriter.current = None
     train_cfg = runner_config(cfg)
     quiet = contextlib.redirect_stdout(io.StringIO()) if cfg.quiet else contextlib.nullcontext()
     with quiet:
-        runner = OnPolicyRunner(env, train_cfg, log_dir=str(out), device=cfg.device)
+        runner = OnPolicyRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device)
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
-    baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(runner), cfg.eval_steps)
+    actor = runner.alg.get_policy()
+    baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     start = 0
     if resume is not None:
-        path, it = resume
-        state = torch.load(path, map_location=cfg.device, weights_only=True)
+        state, it = resume
         runner.alg.load(state, None, strict=True)
         start = it + 1
         runner.current_learning_iteration = start
@@ -282,10 +360,13 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         with quiet:
             runner.learn(todo, init_at_random_ep_len=False)
     train_time = time.perf_counter() - t0
-    trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(runner), cfg.eval_steps)
+    actor = runner.alg.get_policy()
+    trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
+    save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1,
+                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg)})
     writer = MetricsWriter.current
     history = writer.history if writer is not None else {}
-    final = latest_checkpoint(out)
+    steps_run = todo * cfg.num_envs * cfg.num_steps_per_env
     metrics: dict[str, Any] = {
         "baseline": baseline,
         "trained": trained,
@@ -293,12 +374,10 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         "end_iteration": start + todo,
         "iterations_run": todo,
         "iterations_per_s": todo / train_time if todo and train_time > 0 else 0.0,
+        "env_steps_per_s": steps_run / train_time if todo and train_time > 0 else 0.0,
         "train_time_s": train_time,
-        "checkpoint": str(final[0]) if final else None,
         "num_clips": len(clips),
         "num_envs": cfg.num_envs,
-        "last": history[max(history)] if history else {},
-        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "last": {k: v for k, v in history[max(history)].items() if math.isfinite(v)} if history else {},
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics

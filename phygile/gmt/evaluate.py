@@ -1,0 +1,223 @@
+"""Stage ``eval_tracking``: tracking metrics of GMT policies on held-out clips (paper, GMT evaluation table).
+
+Protocol. Every clip of the split (default ``test``; levels and exclusions as params) is tracked once from
+its first frame (reference state initialization, :class:`~phygile.gmt.motion_lib.SequentialSampler`), one
+env per clip, with the policy's deterministic action (the mean), until the first of: a failure
+termination (pelvis z, anchor gravity, end-effector z; paper, GMT appendix), a diverged simulation, the
+end of the clip or the 10 s episode limit. Domain randomization and observation noise are off by default
+(``domain_rand`` / ``obs_noise`` turn them on: the sim-to-sim stress test).
+
+Per clip: MPJPE (m, global, and root-relative ``mpjpe_local``), MPJAE (rad), MPJVE (rad/s) averaged over
+the steps it ran (:mod:`phygile.gmt.mdp.metrics`), ``success`` (ended without a failure), the tracked
+duration and its fraction of the clip. Aggregates (overall and per difficulty level): means over clips of
+the errors, success rate, and the failure reasons. Every policy gets the same clips and seeds; the
+zero-action policy (PD on the default pose) is the baseline.
+
+Rollouts: the first ``mcap_clips`` clips of every policy are written to ``<rollout_dir>/<policy>.mcap``
+(one file per policy), one after another on the time axis (a 1 s gap between clips), robot and reference
+bodies as ``foxglove.FrameTransforms``, the skeletons as ``foxglove.SceneUpdate``, joints on
+``/joint_states``, per-step reward terms and per-clip metrics as JSON (:mod:`phygile.gmt.mcap_log`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from tensordict import TensorDict
+
+from phygile.core.params import from_params
+from phygile.data.motion import read_motions
+from phygile.gmt.config import GMTConfig
+from phygile.gmt.env import TrackingEnv
+from phygile.gmt.mcap_log import RolloutWriter
+from phygile.gmt.mdp import TRACKING_ERRORS
+from phygile.gmt.motion_lib import MotionLibrary, SequentialSampler
+from phygile.gmt.train import select_clip_ids
+from phygile.robot.g1 import G1, NUM_DOF
+from phygile.sim.randomization import DomainRandConfig
+
+Policy = Callable[[TensorDict], torch.Tensor]
+FAILURES: tuple[str, ...] = ("root_z", "anchor_ori", "ee_z", "diverged")
+
+
+@dataclass
+class TrackingEvalConfig:
+    """``params.yaml: eval_tracking``."""
+
+    split: str = "test"
+    levels: tuple[int, ...] | None = None  # None: every level
+    exclude_levels: tuple[int, ...] = ()
+    domain_rand: bool = False
+    obs_noise: bool = False
+    max_envs: int = 64  # clips evaluated per batch of envs
+    mcap_clips: int = 4  # clips written to each policy's MCAP file
+    seed: int = 0
+    nthread: int = 0
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.levels is not None:
+            self.levels = tuple(int(v) for v in self.levels)
+        self.exclude_levels = tuple(int(v) for v in self.exclude_levels)
+
+    @classmethod
+    def from_params(cls, p: dict[str, Any] | None) -> TrackingEvalConfig:
+        return from_params(cls, p, "eval_tracking")
+
+
+def zero_action_policy(obs: TensorDict) -> torch.Tensor:
+    """The baseline: zero actions, i.e. PD targets on the (randomized) default pose."""
+    return torch.zeros(obs.batch_size[0], NUM_DOF, device=obs.device)
+
+
+@dataclass
+class _Recording:
+    """Per-step data of one clip for the MCAP file (world frame, wxyz)."""
+
+    body_pos: list[np.ndarray]
+    body_quat: list[np.ndarray]
+    ref_pos: list[np.ndarray]
+    ref_quat: list[np.ndarray]
+    joint_pos: list[np.ndarray]
+    joint_vel: list[np.ndarray]
+    terms: list[dict[str, float]]
+
+
+def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict[str, Any]], list[_Recording]]:
+    """Track every env's clip once from frame 0; per-env results and recordings of the first ``record`` envs."""
+    e = env.num_envs
+    obs = env.reset()
+    active = torch.ones(e, dtype=torch.bool)
+    sums = {k: torch.zeros(e, dtype=torch.float64) for k in TRACKING_ERRORS}
+    steps = torch.zeros(e, dtype=torch.long)
+    reason = [""] * e
+    recs = [_Recording([], [], [], [], [], [], []) for _ in range(record)]
+    clip = env.clip.clone()
+    horizon = int(torch.minimum(env.motion_lib.lengths[clip] - 1,
+                                torch.full_like(clip, env.max_episode_length)).max())
+    with torch.inference_mode():
+        for _ in range(max(horizon, 1)):
+            if record:
+                state, ref = env.sim.state(), env.reference()
+            obs, _, dones, extras = env.step(policy(obs))
+            for i in range(record):
+                if active[i]:
+                    r = recs[i]
+                    r.body_pos.append(state.body_pos[i].double().numpy())
+                    r.body_quat.append(state.body_quat[i].double().numpy())
+                    r.ref_pos.append(ref.body_pos[i].double().numpy())
+                    r.ref_quat.append(ref.body_quat[i].double().numpy())
+                    r.joint_pos.append(state.joint_pos[i].double().numpy())
+                    r.joint_vel.append(state.joint_vel[i].double().numpy())
+                    r.terms.append({k: float(v[i]) for k, v in extras["reward_terms"].items()})
+            for k in TRACKING_ERRORS:
+                sums[k] += torch.where(active, extras["errors"][k].double(), 0.0)
+            steps += active.long()
+            ended = active & dones.cpu()
+            for i in ended.nonzero().flatten().tolist():
+                if bool(extras["diverged"][i]):
+                    reason[i] = "diverged"
+                elif bool(extras["terminated"][i]):
+                    reason[i] = next(n for n in FAILURES[:3] if bool(extras["reasons"][n][i]))
+                else:
+                    reason[i] = "time_out"
+            active &= ~ended
+            if not bool(active.any()):
+                break
+    lengths = env.motion_lib.lengths[clip]
+    out = []
+    for i in range(e):
+        n = max(int(steps[i]), 1)
+        res: dict[str, Any] = {k: float(sums[k][i]) / n for k in TRACKING_ERRORS}
+        res["end"] = reason[i] or "time_out"
+        res["success"] = res["end"] == "time_out"
+        res["tracked_s"] = int(steps[i]) * env.dt
+        res["tracked_fraction"] = min(1.0, int(steps[i]) / max(int(lengths[i]) - 1, 1))
+        out.append(res)
+    return out, recs
+
+
+def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means over clips of the errors, success rate, failure counts."""
+    if not rows:
+        return {"num_clips": 0}
+    agg: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in (*TRACKING_ERRORS, "tracked_fraction")}
+    agg["success_rate"] = float(np.mean([r["success"] for r in rows]))
+    agg["num_clips"] = len(rows)
+    agg["failures"] = {f: sum(r["end"] == f for r in rows) for f in FAILURES}
+    return agg
+
+
+def _write_mcap(path: Path, robot: G1, recs: list[_Recording], rows: list[dict[str, Any]], dt: float) -> None:
+    with RolloutWriter(path, robot.body_names, parents=robot.model.body_parentid) as w:
+        t0 = 0.0
+        for k, r in enumerate(recs):
+            for s in range(len(r.body_pos)):
+                w.write_step(t0 + s * dt, r.body_pos[s], r.body_quat[s], r.ref_pos[s], r.ref_quat[s], r.joint_pos[s],
+                             r.joint_vel[s], r.terms[s], env_id=k)
+            t0 += len(r.body_pos) * dt
+            metrics = {key: float(v) for key, v in rows[k].items() if key != "end"}
+            w.write_episode(t0, {**metrics, "clip_index": float(k)}, env_id=k)
+            t0 += 1.0
+
+
+def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
+                      policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
+                      features_dir: str | Path, rollout_dir: str | Path | None = None,
+                      action_scale: float = 0.25) -> dict[str, Any]:
+    """Tracking metrics of every policy on the split's clips (see the module docstring)."""
+    torch.set_num_threads(max(1, cfg.torch_threads))
+    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split)
+    if not ids:
+        raise ValueError(f"no clips in split {cfg.split!r} for levels {cfg.levels} ({difficulty_path})")
+    clips = read_motions(motions_path, ids)
+    levels = pd.read_parquet(difficulty_path, columns=["clip_id", "level"]).set_index("clip_id")["level"]
+    lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
+    eval_gmt = replace(gmt_cfg, obs=replace(gmt_cfg.obs, noise=cfg.obs_noise))
+    dr = replace(dr_cfg, enabled=cfg.domain_rand and dr_cfg.enabled)
+    result: dict[str, Any] = {"num_clips": len(clips), "split": cfg.split,
+                              "clips": [{"clip_id": c.clip_id, "level": int(levels[c.clip_id])} for c in clips]}
+    for name, policy in policies.items():
+        rows: list[dict[str, Any]] = []
+        recs: list[_Recording] = []
+        for start in range(0, len(clips), cfg.max_envs):
+            order = list(range(start, min(start + cfg.max_envs, len(clips))))
+            env = TrackingEnv(robot, lib, eval_gmt, len(order), dr, seed=cfg.seed + start, nthread=cfg.nthread,
+                              sampler=SequentialSampler(lib, order), action_scale=action_scale)
+            record = max(0, min(cfg.mcap_clips - start, len(order)))
+            batch_rows, batch_recs = _run_batch(env, policy, record)
+            rows += batch_rows
+            recs += batch_recs
+        per_level = {}
+        for lv in sorted({int(levels[c.clip_id]) for c in clips}):
+            per_level[str(lv)] = _aggregate([r for r, c in zip(rows, clips, strict=True) if int(levels[c.clip_id]) == lv])
+        result[name] = {"overall": _aggregate(rows), "per_level": per_level,
+                        "per_clip": {c.clip_id: r for r, c in zip(rows, clips, strict=True)}}
+        if rollout_dir is not None and recs:
+            Path(rollout_dir).mkdir(parents=True, exist_ok=True)
+            _write_mcap(Path(rollout_dir) / f"{name}.mcap", robot, recs, rows, 1.0 / lib.fps)
+    return result
+
+
+def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
+    """Overall and per-level table (MPJPE / root-relative MPJPE in mm, MPJAE rad, MPJVE rad/s, success %)."""
+    head = "| Policy | Level | Clips | Succ. (%) ↑ | MPJPE (mm) ↓ | MPJPE-local (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ |"
+    lines = [head, "|" + "---|" * 8]
+
+    def row(label: str, level: str, a: dict[str, Any]) -> str:
+        return (f"| {label} | {level} | {a['num_clips']} | {100 * a['success_rate']:.1f} | {1000 * a['mpjpe']:.1f} | "
+                f"{1000 * a['mpjpe_local']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} |")
+
+    for key, label in labels.items():
+        if key not in result:
+            continue
+        lines.append(row(label, "all", result[key]["overall"]))
+        for lv, a in result[key]["per_level"].items():
+            lines.append(row(label, lv, a))
+    return "\n".join(lines) + "\n"
