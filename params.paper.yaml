@@ -147,3 +147,111 @@ eval_generation:
   mm_samples: 30
   batch_size: 64
   threads: 16
+
+gmt:                      # the tracking MDP (paper, GMT appendix); same values in params.paper.yaml
+  root_body: pelvis
+  default_pose:           # q_default (regex -> rad; other joints: the MJCF 'stand' keyframe): action + obs origin
+    .*_hip_pitch_joint: -0.36
+    .*_knee_joint: 0.75
+    .*_ankle_pitch_joint: -0.39
+    .*_shoulder_pitch_joint: 0.2
+    left_shoulder_roll_joint: 0.2
+    right_shoulder_roll_joint: -0.2
+    .*_elbow_joint: 1.12
+  motion:
+    fps: 50.0             # clips resampled to the control rate
+    weight_by_duration: true
+  obs:
+    anchor_body: torso_link   # or pelvis
+    short_horizon: [1, 2]     # command frames t+1, t+2
+    long_horizon: 5           # + 5 frames at stride 20 (about 2 s)
+    long_stride: 20
+    noise: true
+    noise_anchor_ori: 0.05
+    noise_ang_vel: 0.2
+    noise_joint_pos: 0.01
+    noise_joint_vel: 0.5
+  rewards:                # r = w exp(-e / sigma^2)
+    anchor_pos_w: 0.8
+    anchor_pos_sigma: 0.2
+    anchor_ori_w: 0.5
+    anchor_ori_sigma: 0.4
+    body_pos_w: 1.0
+    body_pos_sigma: 0.3
+    body_ori_w: 1.0
+    body_ori_sigma: 0.4
+    body_lin_vel_w: 1.0
+    body_lin_vel_sigma: 1.0
+    body_ang_vel_w: 1.0
+    body_ang_vel_sigma: 3.14
+    action_rate_w: -0.1
+    joint_limit_w: -10.0
+    undesired_contacts_w: -0.1
+    contact_threshold: 1.0
+    scale_by_dt: false
+  terminations:
+    root_z_threshold: 0.3
+    anchor_gravity_threshold: 0.8
+    ee_z_threshold: 0.3
+    episode_length_s: 10.0
+
+domain_rand:              # paper, GMT appendix "Domain randomization"
+  enabled: true
+  friction_static: [0.3, 1.6]
+  friction_dynamic: [0.3, 1.2]
+  restitution: [0.0, 0.5]
+  joint_offset: 0.01      # +- rad
+  torso_com_offset: [0.025, 0.05, 0.05]   # +- m (x, y, z)
+  push_enabled: true
+  push_interval_s: [1.0, 3.0]
+  push_lin_vel: 0.5
+  push_ang_vel: 0.78
+
+train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
+  num_envs: 8192
+  iterations: 200000
+  save_interval: 1000
+  seed: 0
+  levels: [1, 2]
+  exclude_levels: [11, 12]
+  split: train
+  max_clips: null
+  num_steps_per_env: 24
+  num_learning_epochs: 5
+  num_mini_batches: 4
+  learning_rate: 1.0e-3
+  schedule: adaptive
+  desired_kl: 0.01
+  gamma: 0.99
+  lam: 0.95
+  clip_param: 0.2
+  entropy_coef: 0.005
+  value_loss_coef: 1.0
+  max_grad_norm: 1.0
+  use_clipped_value_loss: true
+  init_noise_std: 1.0
+  empirical_normalization: true
+  actor_class: rsl_rl.models:MLPModel
+  actor_kwargs: {}
+  actor_hidden_dims: [2048, 1024, 512]   # per expert once the MoE actor lands
+  critic_hidden_dims: [2048, 1024, 512]
+  activation: elu
+  action_scale: effort    # 0.25 * effort / kp per joint (mjlab)
+  eval_steps: 500
+  eval_envs: 1024
+  nthread: 0
+  torch_threads: 1
+  device: cuda   # needs a GPU simulation backend (MuJoCo Warp) to be useful at 8192 envs
+  quiet: true
+
+eval_tracking:            # test-split tracking metrics + MCAP rollouts
+  split: test
+  levels: null            # null = every level
+  exclude_levels: []
+  domain_rand: false
+  obs_noise: false
+  max_envs: 1024
+  mcap_clips: 8
+  seed: 0
+  nthread: 0
+  torch_threads: 1

@@ -147,6 +147,14 @@ eval_generation:
 
 gmt:                      # the tracking MDP (paper, GMT appendix); same values in params.paper.yaml
   root_body: pelvis
+  default_pose:           # q_default (regex -> rad; other joints: the MJCF 'stand' keyframe): action + obs origin
+    .*_hip_pitch_joint: -0.36
+    .*_knee_joint: 0.75
+    .*_ankle_pitch_joint: -0.39
+    .*_shoulder_pitch_joint: 0.2
+    left_shoulder_roll_joint: 0.2
+    right_shoulder_roll_joint: -0.2
+    .*_elbow_joint: 1.12
   motion:
     fps: 50.0             # clips resampled to the control rate
     weight_by_duration: true
@@ -198,7 +206,7 @@ domain_rand:              # paper, GMT appendix "Domain randomization"
 
 train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU-sized run, see params.paper.yaml
   num_envs: 128
-  iterations: 600
+  iterations: 450         # about 12 min on 2 cores (paper: 200k)
   save_interval: 50
   seed: 0
   levels: [1, 2]
@@ -225,7 +233,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   actor_hidden_dims: [256, 128]     # paper: [2048, 1024, 512]
   critic_hidden_dims: [256, 128]
   activation: elu
-  action_scale: 0.25
+  action_scale: effort    # 0.25 * effort / kp per joint (mjlab); or a number (rad per unit action)
   eval_steps: 250
   eval_envs: null
   nthread: 0

@@ -4,7 +4,9 @@ Columns (each a function ``(robot, num_envs, nthread, steps) -> env_steps_per_s`
 
 * ``raw``: bare ``mujoco.batch.Batch.step(nstep=4)`` with random controls — the physics floor;
 * ``sim``: :meth:`MujocoBatchSim.step` + its :class:`SimState` (clamping, divergence checks, torch state);
-* (later) the full env with observations and rewards: add its function to ``COLUMNS``.
+* ``env``: the full :class:`~phygile.gmt.env.TrackingEnv` step (domain-randomized physics with pushes,
+  reference lookup, rewards, terminations, resets by reference state initialization, the 616/748-D
+  observations) with random actions on procedural level-1/2 clips. Goal: ``env/raw`` ≥ 0.7.
 
 Run: ``.venv/bin/python bench/env_throughput.py [--envs 64 256] [--steps 200] [--nthread 0]``.
 Prints each column's rate and its ratio to ``raw`` (the backend's overhead over bare physics).
@@ -64,8 +66,36 @@ def sim_step_rate(robot: G1, num_envs: int, nthread: int = 0, steps: int = 200) 
     return num_envs * steps / (time.perf_counter() - t0)
 
 
-#: name → rate function; the full env's column is appended here by the env module's author.
-COLUMNS: dict[str, RateFn] = {"raw": raw_step_rate, "sim": sim_step_rate}
+def _bench_clips(robot: G1) -> list:
+    from phygile.data.synth.library import generate_clip
+
+    rng = np.random.default_rng(0)
+    return [generate_clip(fam, rng, robot, 30.0, 4.0, cid=f"{fam}_{i}")[0]
+            for i, fam in enumerate(("stand", "wave", "walk", "squat"))]
+
+
+def env_step_rate(robot: G1, num_envs: int, nthread: int = 0, steps: int = 200) -> float:
+    """Env-steps/s of the full ``TrackingEnv.step`` (random actions, N(0, 0.5))."""
+    from phygile.gmt import GMTConfig, MotionLibrary
+    from phygile.gmt.env import TrackingEnv
+    from phygile.sim.randomization import DomainRandConfig
+
+    torch.set_num_threads(1)  # as training (phygile.gmt.train): torch threads would fight the batch threads
+    lib = MotionLibrary(robot, _bench_clips(robot))
+    env = TrackingEnv(robot, lib, GMTConfig(), num_envs, DomainRandConfig(), seed=0, nthread=nthread)
+    gen = torch.Generator().manual_seed(0)
+    actions = 0.5 * torch.randn(steps + WARMUP, num_envs, 29, generator=gen)
+    with torch.inference_mode():
+        for k in range(WARMUP):
+            env.step(actions[k])
+        t0 = time.perf_counter()
+        for k in range(WARMUP, WARMUP + steps):
+            env.step(actions[k])
+    return num_envs * steps / (time.perf_counter() - t0)
+
+
+#: name → rate function (``raw`` first: the baseline of the ratios).
+COLUMNS: dict[str, RateFn] = {"raw": raw_step_rate, "sim": sim_step_rate, "env": env_step_rate}
 
 
 def run(robot: G1, envs: list[int], nthread: int, steps: int) -> list[dict[str, float]]:

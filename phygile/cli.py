@@ -233,13 +233,13 @@ def cmd_eval_tracking(args: argparse.Namespace) -> int:
 
 
 def cmd_export_onnx(args: argparse.Namespace) -> int:
-    from phygile.gmt.export import check_parity, export_policy_onnx
+    from phygile.gmt.export import check_parity, export_policy_onnx, random_observations
     from phygile.gmt.train import load_policy
 
     actor, meta = load_policy(args.policy)
     obs_dim = int(sum(meta["obs_shapes"][g][0] for g in meta["obs_groups"]["actor"]))
     module = export_policy_onnx(actor, None, obs_dim, args.out)
-    parity = check_parity(module, args.out)
+    parity = check_parity(module, args.out, obs=random_observations(actor, obs_dim))
     if parity >= 1e-5:
         raise SystemExit(f"export-onnx: {args.out} differs from the torch policy by {parity:.2e} (>= 1e-5)")
     write_json(args.metrics, {"obs_dim": obs_dim, "num_actions": meta["num_actions"], "iteration": meta["iteration"],

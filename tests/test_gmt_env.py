@@ -228,9 +228,9 @@ def test_policy_file_is_checked(tmp_path):
         load_policy(bad)
 
 
-def _feed_through(obs: TensorDict) -> torch.Tensor:
-    """A policy from observations alone: PD targets = the command's current reference joint positions."""
-    return obs["policy"][:, :29] / 0.25
+def _bent(obs: TensorDict) -> torch.Tensor:
+    """A bad policy: every joint target 1 rad off the default pose."""
+    return torch.full((obs.batch_size[0], 29), 4.0)
 
 
 def test_sequential_sampler(lib):
@@ -250,7 +250,7 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
 
     motions, difficulty, features = train_files
     ec = TrackingEvalConfig(split="train", mcap_clips=1, max_envs=1, nthread=1)  # 2 clips in 2 batches of 1 env
-    policies = {"feed_through": _feed_through, "zero_action": zero_action_policy}
+    policies = {"bent": _bent, "zero_action": zero_action_policy}
     r = evaluate_tracking(ec, cfg, DomainRandConfig(), robot, policies, motions, difficulty, features, tmp_path / "roll")
     assert r["num_clips"] == 2 and [c["clip_id"] for c in r["clips"]] == ["stand_0", "wave_0"]
     for name in policies:
@@ -261,8 +261,9 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
         for row in r[name]["per_clip"].values():
             assert row["end"] in ("time_out", "root_z", "anchor_ori", "ee_z", "diverged")
             assert row["success"] == (row["end"] == "time_out") and 0 < row["tracked_fraction"] <= 1
-    # feeding the reference joints through beats holding the default pose on the waving clip
-    assert r["feed_through"]["per_clip"]["wave_0"]["mpjae"] < r["zero_action"]["per_clip"]["wave_0"]["mpjae"]
+    # the metrics see a policy that bends every joint by 1 rad
+    bent, zero = r["bent"]["overall"], r["zero_action"]["overall"]
+    assert bent["mpjae"] > zero["mpjae"] + 0.2 and bent["tracked_fraction"] <= zero["tracked_fraction"]
     # deterministic
     r2 = evaluate_tracking(ec, cfg, DomainRandConfig(), robot, {"zero_action": zero_action_policy}, motions, difficulty,
                            features)
@@ -277,5 +278,18 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
     assert len(msgs["/episode_metrics"]) == 1
     assert msgs["/episode_metrics"][0]["metrics"]["mpjpe"] == pytest.approx(first["mpjpe"])
     assert {"body_pos", "anchor_pos"} <= set(msgs["/reward_terms"][0]["terms"])
-    table = markdown_table(r, {"feed_through": "feed", "zero_action": "zero"})
+    table = markdown_table(r, {"bent": "bent", "zero_action": "zero"})
     assert table.count("\n") == 2 + 2 * 2 and "| zero | 1 | 2 |" in table
+
+
+def test_action_scale(robot):
+    from phygile.gmt.train import resolve_action_scale
+    from phygile.robot.g1 import JOINT_NAMES
+
+    assert resolve_action_scale(0.3, robot) == 0.3
+    s = resolve_action_scale("effort", robot)
+    kp, _ = robot.actuator_gains
+    knee = list(JOINT_NAMES).index("left_knee_joint")
+    assert s.shape == (29,) and s[knee] == pytest.approx(0.25 * 139.0 / kp[knee], rel=1e-5)
+    with pytest.raises(ValueError, match="effort"):
+        resolve_action_scale("big", robot)

@@ -389,3 +389,20 @@ def test_tracking_errors(lib, cfg, idx) -> None:
     e1 = tracking_errors(replace(state, body_pos=bp), ref, idx)
     torch.testing.assert_close(e1["mpjpe"], torch.full((4,), 0.01), atol=1e-5, rtol=0)
     torch.testing.assert_close(e1["mpjpe_local"], torch.full((4,), 0.01), atol=1e-5, rtol=0)
+
+
+def test_default_pose(robot) -> None:
+    from phygile.gmt.config import DEFAULT_POSE
+    from phygile.robot.g1 import JOINT_NAMES
+
+    q = GMTConfig().default_dof(robot)
+    names = list(JOINT_NAMES)
+    assert q[names.index("left_knee_joint")] == DEFAULT_POSE[r".*_knee_joint"] == q[names.index("right_knee_joint")]
+    assert q[names.index("right_shoulder_roll_joint")] == -0.2 and q[names.index("waist_yaw_joint")] == 0.0
+    assert np.array_equal(GMTConfig(default_pose={}).default_dof(robot), robot.default_dof)
+    with pytest.raises(ValueError, match="matches no joint"):
+        GMTConfig(default_pose={"nope_joint": 0.1}).default_dof(robot)
+    with pytest.raises(ValueError, match="outside their joint limits"):
+        GMTConfig(default_pose={".*_knee_joint": 5.0}).default_dof(robot)
+    idx = GMTIndices.from_robot(robot, GMTConfig())
+    assert torch.allclose(idx.default_dof, torch.as_tensor(q, dtype=torch.float32))

@@ -46,3 +46,27 @@ def test_sections_parse(path):
     ev.pop("seed")
     TrainEvaluatorConfig.from_params(ev)
     EvalGenConfig.from_params(p["eval_generation"])
+
+
+@pytest.mark.parametrize("path", ["params.yaml", "params.paper.yaml"])
+def test_gmt_sections_parse(path):
+    from phygile.gmt import GMTConfig
+    from phygile.gmt.evaluate import TrackingEvalConfig
+    from phygile.gmt.train import GMTTrainConfig
+    from phygile.robot import G1
+    from phygile.sim.randomization import DomainRandConfig
+
+    p = load_params(path)
+    g = GMTConfig.from_params(p["gmt"])
+    assert g.obs.policy_dim == 616 and g.obs.critic_dim == 748
+    assert g.default_dof(G1()).shape == (29,)
+    DomainRandConfig.from_params(p["domain_rand"])
+    t = GMTTrainConfig.from_params(p["train_gmt"])
+    assert t.levels == (1, 2) and t.num_steps_per_env == 24
+    TrackingEvalConfig.from_params(p["eval_tracking"])
+
+
+def test_paper_gmt_values():
+    p = load_params("params.paper.yaml")["train_gmt"]
+    assert (p["num_envs"], p["iterations"], p["num_mini_batches"], p["init_noise_std"]) == (8192, 200000, 4, 1.0)
+    assert p["actor_hidden_dims"] == [2048, 1024, 512] and p["learning_rate"] == 1e-3 and p["desired_kl"] == 0.01

@@ -152,3 +152,38 @@ def test_eval_generation_table(run_dir, tmp_path):
     assert 0.0 <= ours["r_precision_top3"]["mean"] <= 1.0 and ours["penetration_mm"]["mean"] >= 0
     md = (tmp_path / "g.md").read_text()
     assert "| Ours |" in md and "| GT (test set) |" in md and "FID" in md
+
+
+def test_gmt_stages_through_the_cli(run_dir, tmp_path):
+    """train-gmt → eval-tracking → export-onnx with a tiny PPO run on the library's level 1–2 train clips."""
+    from phygile.gmt.export import onnx_session
+    from phygile.gmt.mcap_log import read_schemas
+
+    params = yaml.safe_load((run_dir / "params.yaml").read_text())
+    params["train_gmt"].update(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
+                               num_mini_batches=2, actor_hidden_dims=[32], critic_hidden_dims=[32], eval_steps=10,
+                               nthread=1, levels=list(range(1, 11)))
+    params["eval_tracking"].update(mcap_clips=1, nthread=1, split="train", levels=[1, 2])
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    p = ["--params", str(tmp_path / "params.yaml")]
+    data = ["--motions", str(run_dir / "motions.parquet"), "--difficulty", str(run_dir / "difficulty.parquet"),
+            "--features", str(run_dir / "features")]
+    gmt = tmp_path / "gmt"
+    assert main([*p, "train-gmt", *data, "--out", str(gmt), "--metrics", str(tmp_path / "train_gmt.json")]) == 0
+    tm = json.loads((tmp_path / "train_gmt.json").read_text())
+    assert tm["end_iteration"] == 2 and "train_time_s" not in tm  # timings are printed, not DVC metrics
+    assert (gmt / "policy.pt").is_file() and (gmt / "checkpoints" / "model_1.pt").is_file()
+    assert main([*p, "eval-tracking", "--policy", str(gmt / "policy.pt"), *data, "--rollouts", str(tmp_path / "roll"),
+                 "--metrics", str(tmp_path / "tracking.json"), "--clips", str(tmp_path / "clips.json"),
+                 "--table", str(tmp_path / "tracking.md")]) == 0
+    res = json.loads((tmp_path / "tracking.json").read_text())
+    assert {"trained", "zero_action"} <= set(res) and res["trained"]["overall"]["num_clips"] == res["num_clips"] > 0
+    assert "per_clip" not in res["trained"] and len(json.loads((tmp_path / "clips.json").read_text())["trained"])
+    assert "| GMT (PPO, MLP) | all |" in (tmp_path / "tracking.md").read_text()
+    for name in ("trained", "zero_action"):
+        assert read_schemas(tmp_path / "roll" / f"{name}.mcap")["/tf"][0] == "foxglove.FrameTransforms"
+    assert main(["export-onnx", "--policy", str(gmt / "policy.pt"), "--out", str(gmt / "policy.onnx"), "--metrics",
+                 str(tmp_path / "onnx.json")]) == 0
+    onnx = json.loads((tmp_path / "onnx.json").read_text())
+    assert onnx["obs_dim"] == 616 and onnx["parity_max_abs"] < 1e-5
+    assert onnx_session(gmt / "policy.onnx").get_inputs()[0].shape[1] == 616

@@ -7,13 +7,15 @@ names against a :class:`~phygile.robot.G1` once, so the MDP functions only see i
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 
 from phygile.core.params import check_keys, from_params
-from phygile.robot.g1 import G1, NUM_DOF
+from phygile.robot.g1 import G1, JOINT_NAMES, NUM_DOF
 
 #: The 14 tracked bodies (paper, GMT appendix "Body Selection"; BeyondMimic's G1 set).
 TRACKED_BODIES: tuple[str, ...] = (
@@ -28,6 +30,21 @@ TRACKED_BODIES: tuple[str, ...] = (
 END_EFFECTORS: tuple[str, ...] = (
     "left_ankle_roll_link", "right_ankle_roll_link", "left_wrist_yaw_link", "right_wrist_yaw_link",
 )
+
+#: The GMT's default joint pose q_default (joint-name regex → rad; unmatched joints keep the robot's
+#: 'stand' keyframe): the origin of the actions (q* = q_default + action_scale · a) and of the joint-position
+#: observations. Knees bent as in a tracking stance (mjlab's G1 tracking uses a knees-bent home pose too) —
+#: close to the median pose of the procedural library (hip −0.36, knee 0.75, ankle −0.39 rad), so the zero
+#: action is a stance the references start from, not the keyframe's straight legs.
+DEFAULT_POSE: dict[str, float] = {
+    r".*_hip_pitch_joint": -0.36,
+    r".*_knee_joint": 0.75,
+    r".*_ankle_pitch_joint": -0.39,
+    r".*_shoulder_pitch_joint": 0.2,
+    r"left_shoulder_roll_joint": 0.2,
+    r"right_shoulder_roll_joint": -0.2,
+    r".*_elbow_joint": 1.12,
+}
 
 #: Values per command frame: joint pos 29, joint vel 29, root pos 3, root quat 4.
 FRAME_DIM = 2 * NUM_DOF + 3 + 4
@@ -152,6 +169,7 @@ class GMTConfig:
     end_effectors: tuple[str, ...] = END_EFFECTORS
     contact_allowed_bodies: tuple[str, ...] = END_EFFECTORS
     root_body: str = "pelvis"
+    default_pose: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_POSE))  # regex → rad
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> GMTConfig:
@@ -160,7 +178,24 @@ class GMTConfig:
         subs = {"motion": MotionConfig, "obs": ObsConfig, "rewards": RewardConfig, "terminations": TerminationConfig}
         kw: dict[str, Any] = {k: c.from_params(p.pop(k, None)) for k, c in subs.items()}
         kw.update({k: tuple(v) if isinstance(v, list | tuple) else v for k, v in p.items()})
+        if kw.get("default_pose") is not None:
+            kw["default_pose"] = {str(k): float(v) for k, v in kw["default_pose"].items()}
         return cls(**kw)
+
+    def default_dof(self, robot: G1) -> np.ndarray:
+        """(29,) q_default: the robot's 'stand' keyframe with the ``default_pose`` patterns applied in order."""
+        q = np.array(robot.default_dof, dtype=np.float64)
+        names = list(JOINT_NAMES)
+        for pattern, value in (self.default_pose or {}).items():
+            hits = [i for i, n in enumerate(names) if re.fullmatch(pattern, n)]
+            if not hits:
+                raise ValueError(f"gmt.default_pose: {pattern!r} matches no joint of the G1")
+            q[hits] = value
+        lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+        if bool(((q < lo) | (q > hi)).any()):
+            bad = [names[i] for i in np.nonzero((q < lo) | (q > hi))[0]]
+            raise ValueError(f"gmt.default_pose puts {bad} outside their joint limits")
+        return q
 
 
 @dataclass
@@ -193,6 +228,6 @@ class GMTIndices:
             anchor_in_tracked=tracked.index(anchor),
             end_effectors=torch.tensor([robot.body_id(n) for n in cfg.end_effectors], **long),
             undesired_contact=torch.tensor(undesired, **long),
-            default_dof=torch.as_tensor(robot.default_dof, dtype=dtype, device=device),
+            default_dof=torch.as_tensor(cfg.default_dof(robot), dtype=dtype, device=device),
             joint_limits=torch.as_tensor(robot.joint_limits, dtype=dtype, device=device),
         )

@@ -170,7 +170,7 @@ def _write_mcap(path: Path, robot: G1, recs: list[_Recording], rows: list[dict[s
 def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
                       policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
                       features_dir: str | Path, rollout_dir: str | Path | None = None,
-                      action_scale: float = 0.25) -> dict[str, Any]:
+                      action_scale: float | list[float] | torch.Tensor = 0.25) -> dict[str, Any]:
     """Tracking metrics of every policy on the split's clips (see the module docstring)."""
     torch.set_num_threads(max(1, cfg.torch_threads))
     ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split)

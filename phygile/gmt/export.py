@@ -110,12 +110,30 @@ def onnx_session(path: str | os.PathLike[str], threads: int = 1):  # -> onnxrunt
     return ort.InferenceSession(str(Path(path)), sess_options=opts, providers=["CPUExecutionProvider"])
 
 
-def check_parity(module: nn.Module, path: str | os.PathLike[str], n: int = 256, seed: int = 0) -> float:
-    """Max |torch - onnxruntime| over ``n`` random observations (N(0, 1) scaled by 3, float32)."""
+def check_parity(module: nn.Module, path: str | os.PathLike[str], n: int = 256, seed: int = 0,
+                 obs: np.ndarray | None = None) -> float:
+    """Max |torch - onnxruntime| over ``obs`` (default: ``n`` random observations, N(0, 1) scaled by 3, float32)."""
     sess = onnx_session(path)
     obs_dim = int(sess.get_inputs()[0].shape[1])
-    obs = (3.0 * np.random.default_rng(seed).standard_normal((n, obs_dim))).astype(np.float32)
+    if obs is None:
+        obs = 3.0 * np.random.default_rng(seed).standard_normal((n, obs_dim))
+    obs = np.ascontiguousarray(obs, dtype=np.float32)
     (onnx_out,) = sess.run([OUTPUT_NAME], {INPUT_NAME: obs})
     with torch.no_grad():
         ref = module.eval()(torch.from_numpy(obs)).numpy()
     return float(np.max(np.abs(ref - onnx_out)))
+
+
+def random_observations(actor: nn.Module, obs_dim: int, n: int = 256, seed: int = 0, scale: float = 3.0) -> np.ndarray:
+    """(n, obs_dim) random observations in the range the policy sees: mean + scale · std · N(0, 1) of the actor's
+    empirical normalizer (rsl-rl ``obs_normalizer``), or ``scale`` · N(0, 1) when it has none.
+
+    A trained normalizer divides by the observed std (+ 0.01), so raw N(0, 1) inputs on near-constant dimensions
+    would be blown up ~100× into values the policy never meets."""
+    z = np.random.default_rng(seed).standard_normal((n, obs_dim))
+    norm = getattr(actor, "obs_normalizer", None)
+    if norm is None or not hasattr(norm, "mean") or not bool(getattr(actor, "obs_normalization", False)):
+        return (scale * z).astype(np.float32)
+    mean = norm.mean.detach().cpu().double().numpy().reshape(-1)
+    std = norm.std.detach().cpu().double().numpy().reshape(-1)
+    return (mean + scale * std * z).astype(np.float32)

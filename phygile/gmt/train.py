@@ -94,7 +94,7 @@ class GMTTrainConfig:
     critic_hidden_dims: tuple[int, ...] = (256, 128)
     activation: str = "elu"
     # env / evaluation
-    action_scale: float = 0.25  # rad per unit action (constant; see phygile.gmt.env)
+    action_scale: float | str = 0.25  # rad per unit action, or "effort": 0.25 · effort / kp per joint (mjlab)
     eval_steps: int = 250
     eval_envs: int | None = None  # None: num_envs
     nthread: int = 0  # MuJoCo batch threads (0: all CPUs)
@@ -247,8 +247,19 @@ def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Ca
 
 
 # -- policy file -------------------------------------------------------------------------------------------------
+def resolve_action_scale(value: float | str, robot: G1) -> float | torch.Tensor:
+    """A constant (rad per unit action) or, for ``"effort"``, mjlab's per-joint 0.25 · effort limit / stiffness
+    (≈ 0.55 rad at the hips, 0.35 at the knees, 0.44 at the ankles and shoulders of the G1)."""
+    if isinstance(value, str):
+        if value != "effort":
+            raise ValueError(f"train_gmt.action_scale: a number or 'effort', got {value!r}")
+        kp, _ = robot.actuator_gains
+        return torch.as_tensor(0.25 * robot.effort_limits / kp, dtype=torch.float32)
+    return float(value)
+
+
 def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainConfig, obs: TensorDict,
-                iteration: int, extra: dict[str, Any] | None = None) -> None:
+                iteration: int, action_scale: float | torch.Tensor, extra: dict[str, Any] | None = None) -> None:
     """Write the actor (state dict + how to rebuild it) atomically; loadable with ``weights_only=True``."""
     rc = runner_config(train_cfg)
     state = {
@@ -257,7 +268,7 @@ def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainCon
         "obs_groups": rc["obs_groups"],
         "obs_shapes": {k: list(obs[k].shape[1:]) for k in obs.keys()},
         "num_actions": int(NUM_DOF),
-        "action_scale": float(train_cfg.action_scale),
+        "action_scale": action_scale.tolist() if isinstance(action_scale, torch.Tensor) else float(action_scale),
         "iteration": int(iteration),
         "actor_state_dict": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
         **(extra or {}),
@@ -327,10 +338,11 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     if not clips:
         raise ValueError(f"no clips for levels {cfg.levels} (split {cfg.split}) in {difficulty_path}")
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
+    action_scale = resolve_action_scale(cfg.action_scale, robot)
 
     def make_env(num_envs: int, seed: int) -> TrackingEnv:
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device,
-                           action_scale=cfg.action_scale, nthread=cfg.nthread)
+                           action_scale=action_scale, nthread=cfg.nthread)
 
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.num_envs, cfg.seed)
@@ -362,7 +374,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     train_time = time.perf_counter() - t0
     actor = runner.alg.get_policy()
     trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
-    save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1,
+    save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
                 extra={"clip_ids": ids, "gmt": asdict(gmt_cfg)})
     writer = MetricsWriter.current
     history = writer.history if writer is not None else {}
