@@ -104,8 +104,9 @@ def cmd_train_diffusion(args: argparse.Namespace) -> int:
                   asfo=d / "asfo.parquet", difficulty=d / "difficulty.parquet", out=Path(args.out),
                   live=Path(args.live) if args.live else None)
     summary = train_generator(TrainConfig.from_params(p), GenConfig.from_params(model_p), paths)
+    resumed = summary.pop("resumed_from")  # run history, not a result: kept out of the DVC metrics
     write_json(args.summary or Path(args.out) / "summary.json", summary)
-    print(f"train_diffusion[{args.variant}]: {summary}")
+    print(f"train_diffusion[{args.variant}]: resumed from step {resumed}; {summary}")
     return 0
 
 
@@ -148,7 +149,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-TIMING_KEYS = ("train_seconds", "steps_per_second")  # printed, kept out of DVC metrics (stable dvc.lock)
+TIMING_KEYS = ("train_seconds", "steps_per_second", "resumed_from")  # printed, kept out of DVC metrics (stable dvc.lock)
 
 
 def cmd_train_evaluator(args: argparse.Namespace) -> int:
@@ -184,7 +185,8 @@ def cmd_eval_generation(args: argparse.Namespace) -> int:
     return 0
 
 
-GMT_TIMING_KEYS = ("train_time_s", "iterations_per_s", "env_steps_per_s")
+#: run history and timings: printed, kept out of the DVC metrics (a resumed run gives the same metrics file)
+GMT_RUN_KEYS = ("train_time_s", "iterations_per_s", "env_steps_per_s", "start_iteration", "iterations_run", "last")
 
 
 def _gmt_configs(params: dict):
@@ -202,10 +204,11 @@ def cmd_train_gmt(args: argparse.Namespace) -> int:
     gmt_cfg, dr_cfg = _gmt_configs(params)
     metrics = train_gmt(cfg, gmt_cfg, dr_cfg, _robot(params), args.motions, args.difficulty, args.out,
                         live_dir=args.live, features_dir=args.features)
-    timing = {k: metrics.pop(k) for k in GMT_TIMING_KEYS if k in metrics}
+    timing = {k: metrics.pop(k) for k in GMT_RUN_KEYS if k in metrics}
     write_json(args.metrics, metrics)
     b, t = metrics["baseline"], metrics["trained"]
-    print(f"train_gmt: {metrics['iterations_run']} iterations ({timing}); episode {b['episode_length_s']:.2f} s -> "
+    timing.pop("last", None)  # the last iteration's scalars are in the dvclive folder
+    print(f"train_gmt: {timing}; episode {b['episode_length_s']:.2f} s -> "
           f"{t['episode_length_s']:.2f} s, MPJPE {b['mpjpe_m']:.3f} -> {t['mpjpe_m']:.3f} m, falls/s "
           f"{b['falls_per_s']:.2f} -> {t['falls_per_s']:.2f}")
     return 0

@@ -191,6 +191,7 @@ def test_train_writes_checkpoint_and_resumes(robot, train_files, cfg, tmp_path):
     assert {"episode_length_s", "mpjpe_m", "falls_per_s"} <= set(m1["baseline"]) and m1["trained"]["mpjpe_m"] > 0
     assert "Metrics/mpjpe" in m1["last"] and "Reward/body_pos" in m1["last"]
     assert (live / "plots" / "metrics" / "Metrics" / "mpjpe.tsv").is_file()
+    assert not (live / "plots" / "metrics" / "Perf").exists()  # wall-clock figures would make dvc.lock unstable
     actor, meta = load_policy(out / "policy.pt")
     assert meta["iteration"] == 1 and meta["clip_ids"] == ["stand_0", "wave_0"] and meta["action_scale"] == 0.25
     obs = TensorDict({"policy": torch.randn(3, 616), "critic": torch.randn(3, 748), "future": torch.randn(3, 5, 65)},

@@ -95,6 +95,30 @@ def _train(run_dir, out, steps, **kw):
     return train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
 
 
+def test_finished_run_does_not_repeat_its_curves(run_dir, tmp_path):
+    """Rerunning a finished generator run (dvc repro with a persisted checkpoint) leaves the dvclive curves as
+    they were; with the live folder gone it writes the final figures again."""
+    import shutil
+    from dataclasses import replace
+
+    from phygile.gen.config import GenConfig
+    from phygile.gen.train import Paths, TrainConfig, train_generator
+
+    d, live = run_dir, tmp_path / "live"
+    paths = Paths(d / "features", d / "motions.parquet", d / "stats.json", d / "asfo.parquet", d / "difficulty.parquet",
+                  tmp_path / "gen", live=live)
+    tcfg = TrainConfig(steps=4, batch_size=4, max_frames=30, ckpt_every=2, log_every=2, val_every=2, warmup=1, threads=1)
+    train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
+    tsv = live / "plots" / "metrics" / "train_diffusion" / "loss.tsv"
+    first = tsv.read_text()
+    assert first.count("\n") == 3  # header + steps 2 and 4
+    train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
+    assert tsv.read_text() == first
+    shutil.rmtree(live)
+    train_generator(tcfg, GenConfig(**TINY), replace(paths, live=live), progress=False)
+    assert tsv.read_text().splitlines()[-1] == first.splitlines()[-1]
+
+
 def test_generator_training_resumes_exactly(run_dir, tmp_path):
     import torch
 

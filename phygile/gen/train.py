@@ -149,7 +149,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if val_batch is not None:
         val_loss = _val_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     if live is not None:
-        if start >= tcfg.steps:  # nothing ran in this call: still leave the final figures in the live folder
+        # nothing ran in this call: leave the final figures in the live folder unless it already has them
+        if start >= tcfg.steps and live.summary.get("step") != tcfg.steps:
             live.step = tcfg.steps
             for k, v in {**logs, "val_x0_mse": val_loss}.items():
                 if not math.isnan(v):

@@ -206,12 +206,15 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
 
 
 def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
-    """Overall and per-level table (MPJPE / root-relative MPJPE in mm, MPJAE rad, MPJVE rad/s, success %)."""
-    head = "| Policy | Level | Clips | Succ. (%) ↑ | MPJPE (mm) ↓ | MPJPE-local (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ |"
-    lines = [head, "|" + "---|" * 8]
+    """Overall and per-level table: success %, tracked % of the clip before the episode ended, MPJPE / root-relative
+    MPJPE (mm), MPJAE (rad), MPJVE (rad/s); the errors are means over the steps each clip was tracked."""
+    head = ("| Policy | Level | Clips | Succ. (%) ↑ | Tracked (%) ↑ | MPJPE (mm) ↓ | MPJPE-local (mm) ↓ | MPJAE (rad) ↓ "
+            "| MPJVE (rad/s) ↓ |")
+    lines = [head, "|" + "---|" * 9]
 
     def row(label: str, level: str, a: dict[str, Any]) -> str:
-        return (f"| {label} | {level} | {a['num_clips']} | {100 * a['success_rate']:.1f} | {1000 * a['mpjpe']:.1f} | "
+        return (f"| {label} | {level} | {a['num_clips']} | {100 * a['success_rate']:.1f} | "
+                f"{100 * a['tracked_fraction']:.1f} | {1000 * a['mpjpe']:.1f} | "
                 f"{1000 * a['mpjpe_local']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} |")
 
     for key, label in labels.items():

@@ -161,7 +161,7 @@ class MetricsWriter(LogWriter):
         MetricsWriter.current = self
 
     def add_scalar(self, tag: str, scalar_value: float, global_step: int) -> None:
-        if tag.endswith("/time"):  # rsl-rl's wall-clock-indexed duplicates
+        if tag.endswith("/time") or tag.startswith("Perf/"):  # wall-clock figures: not reproducible, not logged
             return
         value = float(scalar_value)
         self.history.setdefault(int(global_step), {})[tag] = value
