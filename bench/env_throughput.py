@@ -54,16 +54,21 @@ def raw_step_rate(robot: G1, num_envs: int, nthread: int = 0, steps: int = 200) 
     return num_envs * steps / (time.perf_counter() - t0)
 
 
+def _timed_rate(step: Callable[[torch.Tensor], object], inputs: torch.Tensor, num_envs: int, steps: int) -> float:
+    """Env-steps/s of ``step(inputs[k])`` over ``steps`` calls after ``WARMUP`` untimed ones."""
+    for k in range(WARMUP):
+        step(inputs[k])
+    t0 = time.perf_counter()
+    for k in range(WARMUP, WARMUP + steps):
+        step(inputs[k])
+    return num_envs * steps / (time.perf_counter() - t0)
+
+
 def sim_step_rate(robot: G1, num_envs: int, nthread: int = 0, steps: int = 200) -> float:
     """Env-steps/s of ``MujocoBatchSim.step`` (which also builds the torch ``SimState``)."""
     sim = MujocoBatchSim(robot, num_envs, nthread=nthread)
     targets = torch.from_numpy(_random_targets(robot, num_envs, steps + WARMUP)).float()
-    for k in range(WARMUP):
-        sim.step(targets[k])
-    t0 = time.perf_counter()
-    for k in range(WARMUP, WARMUP + steps):
-        sim.step(targets[k])
-    return num_envs * steps / (time.perf_counter() - t0)
+    return _timed_rate(sim.step, targets, num_envs, steps)
 
 
 def _bench_clips(robot: G1) -> list:
@@ -86,12 +91,7 @@ def env_step_rate(robot: G1, num_envs: int, nthread: int = 0, steps: int = 200) 
     gen = torch.Generator().manual_seed(0)
     actions = 0.5 * torch.randn(steps + WARMUP, num_envs, 29, generator=gen)
     with torch.inference_mode():
-        for k in range(WARMUP):
-            env.step(actions[k])
-        t0 = time.perf_counter()
-        for k in range(WARMUP, WARMUP + steps):
-            env.step(actions[k])
-    return num_envs * steps / (time.perf_counter() - t0)
+        return _timed_rate(env.step, actions, num_envs, steps)
 
 
 #: name → rate function (``raw`` first: the baseline of the ratios).

@@ -177,12 +177,13 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
     if not ids:
         raise ValueError(f"no clips in split {cfg.split!r} for levels {cfg.levels} ({difficulty_path})")
     clips = read_motions(motions_path, ids)
-    levels = pd.read_parquet(difficulty_path, columns=["clip_id", "level"]).set_index("clip_id")["level"]
+    level_of = pd.read_parquet(difficulty_path, columns=["clip_id", "level"]).set_index("clip_id")["level"]
+    levels = [int(level_of[c.clip_id]) for c in clips]  # per clip, in clip order
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
     eval_gmt = replace(gmt_cfg, obs=replace(gmt_cfg.obs, noise=cfg.obs_noise))
     dr = replace(dr_cfg, enabled=cfg.domain_rand and dr_cfg.enabled)
     result: dict[str, Any] = {"num_clips": len(clips), "split": cfg.split,
-                              "clips": [{"clip_id": c.clip_id, "level": int(levels[c.clip_id])} for c in clips]}
+                              "clips": [{"clip_id": c.clip_id, "level": lv} for c, lv in zip(clips, levels, strict=True)]}
     for name, policy in policies.items():
         rows: list[dict[str, Any]] = []
         recs: list[_Recording] = []
@@ -195,8 +196,8 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
             rows += batch_rows
             recs += batch_recs
         per_level = {}
-        for lv in sorted({int(levels[c.clip_id]) for c in clips}):
-            per_level[str(lv)] = _aggregate([r for r, c in zip(rows, clips, strict=True) if int(levels[c.clip_id]) == lv])
+        for lv in sorted(set(levels)):
+            per_level[str(lv)] = _aggregate([r for r, c_lv in zip(rows, levels, strict=True) if c_lv == lv])
         result[name] = {"overall": _aggregate(rows), "per_level": per_level,
                         "per_clip": {c.clip_id: r for r, c in zip(rows, clips, strict=True)}}
         if rollout_dir is not None and recs:

@@ -175,14 +175,17 @@ class MetricsWriter(LogWriter):
             self._live = None
 
 
-def latest_checkpoint(out_dir: str | Path) -> tuple[Path, int] | None:
-    """(path, iteration) of the highest ``model_<it>.pt`` in ``out_dir``, or None."""
+def checkpoints(out_dir: str | Path) -> list[tuple[int, Path]]:
+    """(iteration, path) of every rsl-rl ``model_<it>.pt`` in ``out_dir``, newest first."""
     d = Path(out_dir)
     found = [(int(m.group(1)), p) for p in d.glob("model_*.pt") if (m := _CKPT.match(p.name))] if d.is_dir() else []
-    if not found:
-        return None
-    it, path = max(found)
-    return path, it
+    return sorted(found, reverse=True)
+
+
+def latest_checkpoint(out_dir: str | Path) -> tuple[Path, int] | None:
+    """(path, iteration) of the highest ``model_<it>.pt`` in ``out_dir``, or None."""
+    found = checkpoints(out_dir)
+    return (found[0][1], found[0][0]) if found else None
 
 
 def select_clip_ids(difficulty_path: str | Path, levels: tuple[int, ...] | None, exclude_levels: tuple[int, ...],
@@ -302,13 +305,11 @@ def _resume_point(ckpt_dir: Path, signature: str) -> tuple[dict[str, Any], int] 
     sig_file = ckpt_dir / "signature.json"
     same = sig_file.is_file() and json.loads(sig_file.read_text()).get("signature") == signature
     if not same:
-        for f in ckpt_dir.glob("model_*.pt"):
+        for _, f in checkpoints(ckpt_dir):
             f.unlink()
         write_json(sig_file, {"signature": signature})
         return None
-    found = sorted(((int(m.group(1)), f) for f in ckpt_dir.glob("model_*.pt") if (m := _CKPT.match(f.name))),
-                   reverse=True)
-    for it, f in found:
+    for it, f in checkpoints(ckpt_dir):
         try:
             return torch.load(f, map_location="cpu", weights_only=True), it
         except Exception:  # a file cut short by a kill during rsl-rl's (non-atomic) save
