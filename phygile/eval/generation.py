@@ -39,7 +39,7 @@ from phygile.robot.g1 import G1
 @dataclass
 class EvalGenConfig:
     seeds: int = 5
-    steps: int = 20  # DDIM steps (null = DDPM over all T)
+    steps: int | None = 20  # DDIM steps (null = DDPM over all T)
     guidance: float = 2.5
     max_frames: int = 90
     min_frames: int = 16

@@ -27,9 +27,12 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
+import os
 import re
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -44,7 +47,8 @@ from tensordict import TensorDict
 
 from phygile.core.checkpoint import config_signature, save_checkpoint
 from phygile.core.io import write_json
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
+from phygile.core.progress import progress
 from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
@@ -53,6 +57,18 @@ from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
 
 _CKPT = re.compile(r"^model_(\d+)\.pt$")
+log = logging.getLogger(__name__)
+
+#: checkpoint layout version: part of the run signature (checkpoints of an older layout are superseded)
+RESUME_FORMAT = 2
+
+#: actor classes a ``policy.pt`` may name (the file is data: it never chooses what code is imported)
+ACTOR_CLASSES: set[str] = {"rsl_rl.models:MLPModel", "rsl_rl.models.MLPModel", "MLPModel"}
+
+
+def register_actor_class(name: str) -> None:
+    """Allow ``policy.pt`` files to name the actor class ``name`` (``module:Class``), e.g. a plug-in MoE actor."""
+    ACTOR_CLASSES.add(name)
 
 
 @dataclass
@@ -63,29 +79,29 @@ class GMTTrainConfig:
     are CPU-sized. ``iterations`` is the total target (resume continues up to it).
     """
 
-    num_envs: int = 64
-    iterations: int = 100
-    save_interval: int = 50
+    num_envs: int = bounded(64, ge=1)
+    iterations: int = bounded(100, ge=0)
+    save_interval: int = bounded(50, ge=1)
     seed: int = 0
     levels: tuple[int, ...] = (1, 2)
     exclude_levels: tuple[int, ...] = (11, 12)
     split: str | None = "train"  # clips of this feature split only (None: every split)
-    max_clips: int | None = None  # first N matching clips (None: all)
+    max_clips: int | None = bounded(None, ge=1)  # first N matching clips (None: all)
     # PPO (paper, GMT appendix)
-    num_steps_per_env: int = 24
-    num_learning_epochs: int = 5
-    num_mini_batches: int = 4
-    learning_rate: float = 1e-3
-    schedule: str = "adaptive"
-    desired_kl: float = 0.01
-    gamma: float = 0.99
-    lam: float = 0.95
-    clip_param: float = 0.2
-    entropy_coef: float = 0.005
-    value_loss_coef: float = 1.0
-    max_grad_norm: float = 1.0
+    num_steps_per_env: int = bounded(24, ge=1)
+    num_learning_epochs: int = bounded(5, ge=1)
+    num_mini_batches: int = bounded(4, ge=1)
+    learning_rate: float = bounded(1e-3, gt=0)
+    schedule: str = bounded("adaptive", choices=("adaptive", "fixed"))
+    desired_kl: float = bounded(0.01, gt=0)
+    gamma: float = bounded(0.99, gt=0, le=1)
+    lam: float = bounded(0.95, ge=0, le=1)
+    clip_param: float = bounded(0.2, gt=0)
+    entropy_coef: float = bounded(0.005, ge=0)
+    value_loss_coef: float = bounded(1.0, ge=0)
+    max_grad_norm: float = bounded(1.0, gt=0)
     use_clipped_value_loss: bool = True
-    init_noise_std: float = 1.0
+    init_noise_std: float = bounded(1.0, gt=0)
     empirical_normalization: bool = True
     # networks
     actor_class: str = "rsl_rl.models:MLPModel"
@@ -95,12 +111,12 @@ class GMTTrainConfig:
     activation: str = "elu"
     # env / evaluation
     action_scale: float | str = 0.25  # rad per unit action, or "effort": 0.25 · effort / kp per joint (mjlab)
-    eval_steps: int = 250
-    eval_envs: int | None = None  # None: num_envs
-    nthread: int = 0  # MuJoCo batch threads (0: all CPUs)
-    torch_threads: int = 1
+    eval_steps: int = bounded(250, ge=0)
+    eval_envs: int | None = bounded(None, ge=1)  # None: num_envs
+    nthread: int = bounded(0, ge=0)  # MuJoCo batch threads (0: all CPUs)
+    torch_threads: int = bounded(1, ge=1)
     device: str = "cpu"
-    quiet: bool = True  # swallow rsl-rl's per-iteration console report
+    quiet: bool = True  # swallow rsl-rl's per-iteration console report (the progress bar shows the figures)
 
     def __post_init__(self) -> None:
         for name in ("levels", "exclude_levels", "actor_hidden_dims", "critic_hidden_dims"):
@@ -140,39 +156,138 @@ def runner_config(cfg: GMTTrainConfig) -> dict[str, Any]:
 
 
 class MetricsWriter(LogWriter):
-    """rsl-rl log writer: keeps per-iteration scalars in memory and, with ``live_dir``, logs them to dvclive.
+    """rsl-rl log writer: keeps per-iteration scalars in memory, logs them to dvclive (with ``live_dir``) and
+    drives the progress bar (reward, episode length, MPJPE of each finished iteration).
 
-    The writer is built by rsl-rl (``cfg["logger"]``); :func:`train_gmt` sets :attr:`live_dir` and reads
-    :attr:`history` through the class attribute :attr:`current` (one training run at a time per process).
+    rsl-rl builds one writer per ``learn`` call (``cfg["logger"]``); :func:`train_gmt` calls ``learn`` once per
+    checkpoint interval, so the run's state lives in class attributes set by :func:`train_gmt` (one training
+    run at a time per process): :attr:`history` (iteration → scalars), :attr:`bar`, and :attr:`resume` (the
+    dvclive folder is appended to after the first writer of a run).
     """
 
     live_dir: str | None = None
     resume: bool = False
-    current: MetricsWriter | None = None
+    history: dict[int, dict[str, float]] = {}  # noqa: RUF012 (run state shared by the run's writers)
+    bar: Any = None
 
     def __init__(self, log_dir: str) -> None:
         self.log_dir = log_dir
-        self.history: dict[int, dict[str, float]] = {}
         self._live: Any = None
+        self._step: int | None = None
         if MetricsWriter.live_dir is not None:
             from dvclive import Live
 
             self._live = Live(MetricsWriter.live_dir, resume=MetricsWriter.resume, save_dvc_exp=False, dvcyaml=None)
-        MetricsWriter.current = self
+            MetricsWriter.resume = True
 
     def add_scalar(self, tag: str, scalar_value: float, global_step: int) -> None:
         if tag.endswith("/time") or tag.startswith("Perf/"):  # wall-clock figures: not reproducible, not logged
             return
+        step = int(global_step)
+        if self._step is not None and step != self._step:
+            self._show(self._step)
+        self._step = step
         value = float(scalar_value)
-        self.history.setdefault(int(global_step), {})[tag] = value
+        MetricsWriter.history.setdefault(step, {})[tag] = value
         if self._live is not None and math.isfinite(value):
-            self._live.step = int(global_step)
+            self._live.step = step
             self._live.log_metric(tag, value)
 
+    def _show(self, step: int) -> None:
+        bar, row = MetricsWriter.bar, MetricsWriter.history.get(step, {})
+        if bar is None:
+            return
+        figures = {"reward": row.get("Train/mean_reward"), "ep_s": row.get("Metrics/episode_length"),
+                   "mpjpe": row.get("Metrics/mpjpe")}
+        bar.set_postfix({k: f"{v:.3f}" for k, v in figures.items() if v is not None and math.isfinite(v)},
+                        refresh=False)
+        bar.update(step + 1 - bar.n)
+
     def stop(self) -> None:
+        if self._step is not None:
+            self._show(self._step)
         if self._live is not None:
             self._live.end()
             self._live = None
+
+
+class ResumableRunner(OnPolicyRunner):
+    """rsl-rl's runner with atomic checkpoints that also hold the run state an exact resume needs.
+
+    Beside rsl-rl's model / optimizer state (and the learning rate of the adaptive schedule), each
+    ``model_<it>.pt`` holds under ``infos["run"]`` the torch RNG, the env's reset/noise and domain-randomization
+    generators and the logger's episode buffers. Together with the episode restart at every checkpoint
+    interval (:func:`train_gmt`) this makes a killed-and-resumed run equal an uninterrupted one.
+    """
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        state = self.alg.save()
+        state["iter"] = self.current_learning_iteration
+        state["infos"] = {**(infos or {}), "run": run_state(self)}
+        save_checkpoint(path, state)  # atomic: a kill never leaves a half-written model_<it>.pt
+
+
+def run_state(runner: OnPolicyRunner) -> dict[str, Any]:
+    """What besides the networks shapes the rest of a run (see :class:`ResumableRunner`)."""
+    env, lg = runner.env, runner.logger
+    state: dict[str, Any] = {
+        "torch_rng": torch.get_rng_state(),
+        "env_rng": env.generator.get_state(),
+        "domain_rand_rng": env.domain_rand.gen.get_state(),
+        "rewbuffer": [float(v) for v in lg.rewbuffer],
+        "lenbuffer": [float(v) for v in lg.lenbuffer],
+    }
+    if torch.cuda.is_available() and torch.device(runner.device).type == "cuda":
+        state["cuda_rng"] = torch.cuda.get_rng_state(torch.device(runner.device))
+    return state
+
+
+def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any]) -> None:
+    """Inverse of :func:`run_state`."""
+    env, lg = runner.env, runner.logger
+    torch.set_rng_state(state["torch_rng"])
+    env.generator.set_state(state["env_rng"])
+    env.domain_rand.gen.set_state(state["domain_rand_rng"])
+    lg.rewbuffer = deque(state["rewbuffer"], maxlen=lg.rewbuffer.maxlen)
+    lg.lenbuffer = deque(state["lenbuffer"], maxlen=lg.lenbuffer.maxlen)
+    if "cuda_rng" in state:
+        torch.cuda.set_rng_state(state["cuda_rng"], torch.device(runner.device))
+
+
+def restart_episodes(runner: OnPolicyRunner) -> None:
+    """Reset every env (reference state initialization) and the logger's running episode sums.
+
+    Done at the start of every checkpoint interval, in fresh and resumed runs alike: the simulator state of
+    all envs (MuJoCo warm starts included) then never has to be saved for an exact resume.
+    """
+    runner.env.reset()
+    runner.logger.cur_reward_sum.zero_()
+    runner.logger.cur_episode_length.zero_()
+
+
+def chunks(start: int, total: int, save_interval: int) -> list[tuple[int, int]]:
+    """(first, count) of the ``learn`` calls from iteration ``start`` to ``total - 1``: each ends on an
+    iteration rsl-rl checkpoints (a multiple of ``save_interval``) or on the last one."""
+    out, it = [], start
+    while it < total:
+        end = min(-(-it // save_interval) * save_interval, total - 1)
+        out.append((it, end - it + 1))
+        it = end + 1
+    return out
+
+
+def truncate_curves(live_dir: str | Path, last_step: int) -> None:
+    """Drop the dvclive curve rows after ``last_step`` (a killed run logged iterations its checkpoint lacks)."""
+    for tsv in Path(live_dir, "plots", "metrics").rglob("*.tsv"):
+        lines = tsv.read_text(encoding="utf-8").splitlines(keepends=True)
+        if not lines:
+            continue
+        col = lines[0].rstrip("\n").split("\t").index("step") if "step" in lines[0] else 0
+        keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and int(ln.split("\t")[col]) <= last_step]
+        if len(keep) != len(lines):
+            tmp = tsv.with_name(f".{tsv.name}.tmp")
+            tmp.write_text("".join(keep), encoding="utf-8")
+            os.replace(tmp, tsv)
 
 
 def checkpoints(out_dir: str | Path) -> list[tuple[int, Path]]:
@@ -280,10 +395,24 @@ def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainCon
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
-    """(actor in eval mode, the file's metadata) from :func:`save_policy`'s file (``weights_only=True``)."""
-    state = torch.load(path, map_location=device, weights_only=True)
-    if state.get("format") != "phygile.gmt.policy/1":
-        raise ValueError(f"{path}: not a phygile GMT policy file (format {state.get('format')!r})")
+    """(actor in eval mode, the file's metadata) from :func:`save_policy`'s file (``weights_only=True``).
+
+    The actor class named in the file must be one of :data:`ACTOR_CLASSES`; an unreadable or cut-short file
+    raises ``ValueError`` naming the path.
+    """
+    try:
+        state = torch.load(path, map_location=device, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # truncated / not a torch file / contains non-tensor objects
+        raise ValueError(f"{path}: cannot read the policy file ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != "phygile.gmt.policy/1":
+        fmt = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"{path}: not a phygile GMT policy file (format {fmt!r})")
+    name = state.get("actor_cfg", {}).get("class_name")
+    if name not in ACTOR_CLASSES:
+        raise ValueError(f"{path}: actor class {name!r} is not an allowed actor class {sorted(ACTOR_CLASSES)} "
+                         "(register_actor_class() adds a plug-in)")
     cls, kw = resolve_class(state["actor_cfg"])
     dummy = TensorDict({k: torch.zeros(1, *s) for k, s in state["obs_shapes"].items()}, batch_size=[1])
     actor = cls(dummy, state["obs_groups"], "actor", state["num_actions"], **kw).to(device)
@@ -297,23 +426,44 @@ def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandCon
     """Hash of everything that shapes a training run except its length (``iterations``) and logging."""
     skip = {"iterations", "save_interval", "quiet", "eval_steps", "eval_envs", "nthread"}
     train = {k: v for k, v in asdict(cfg).items() if k not in skip}
-    return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids)
+    return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids, {"resume_format": RESUME_FORMAT})
+
+
+def set_aside(ckpt_dir: Path, files: list[Path], folder: str) -> Path | None:
+    """Move ``files`` into ``ckpt_dir/folder`` (never deleted: the user decides); returns the folder."""
+    if not files:
+        return None
+    dest = ckpt_dir / folder
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in files:
+        os.replace(f, dest / f.name)
+    return dest
 
 
 def _resume_point(ckpt_dir: Path, signature: str) -> tuple[dict[str, Any], int] | None:
-    """(state, iteration) of the newest readable checkpoint of this signature; clears other runs' files."""
+    """(state, iteration) of the newest readable checkpoint of this signature, or None.
+
+    Checkpoints of other settings are moved to ``superseded-<their signature>/`` (kept, never deleted), and
+    unreadable ones to ``unreadable/``, each with a warning naming the files.
+    """
     sig_file = ckpt_dir / "signature.json"
-    same = sig_file.is_file() and json.loads(sig_file.read_text()).get("signature") == signature
-    if not same:
-        for _, f in checkpoints(ckpt_dir):
-            f.unlink()
+    old = json.loads(sig_file.read_text()).get("signature") if sig_file.is_file() else None
+    if old != signature:
+        moved = set_aside(ckpt_dir, [f for _, f in checkpoints(ckpt_dir)], f"superseded-{str(old)[:12]}")
+        if moved is not None:
+            log.warning("train_gmt: checkpoints of other settings moved to %s (kept; delete them yourself)", moved)
         write_json(sig_file, {"signature": signature})
         return None
     for it, f in checkpoints(ckpt_dir):
         try:
-            return torch.load(f, map_location="cpu", weights_only=True), it
-        except Exception:  # a file cut short by a kill during rsl-rl's (non-atomic) save
-            f.unlink()
+            state = torch.load(f, map_location="cpu", weights_only=True)
+            if "run" not in (state.get("infos") or {}):
+                raise ValueError("no run state")
+            return state, it
+        except Exception as e:
+            dest = set_aside(ckpt_dir, [f], "unreadable")
+            log.warning("train_gmt: %s is unreadable (%s: %s); moved to %s, trying the previous one",
+                        f, type(e).__name__, e, dest)
     return None
 
 
@@ -327,6 +477,10 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     ``start_iteration``, ``end_iteration`` (iterations completed in total), ``iterations_run``,
     ``iterations_per_s``, ``env_steps_per_s``, ``train_time_s``, ``num_clips`` and ``last`` (the last
     iteration's logged scalars).
+
+    Training runs as one rsl-rl ``learn`` call per checkpoint interval (:func:`chunks`), each starting with
+    :func:`restart_episodes`; a resumed run restores :func:`run_state` from its checkpoint and cuts the
+    dvclive curves back to it, so it ends with the same ``policy.pt`` and curves as an uninterrupted run.
     """
     torch.set_num_threads(max(1, cfg.torch_threads))
     out = Path(out_dir)
@@ -349,36 +503,46 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     env = make_env(cfg.num_envs, cfg.seed)
     eval_envs = cfg.eval_envs or cfg.num_envs
     eval_seed = cfg.seed + 10_000
-    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, ids))
-    MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
-    MetricsWriter.resume = resume is not None
-    MetricsWriter.current = None
     train_cfg = runner_config(cfg)
     quiet = contextlib.redirect_stdout(io.StringIO()) if cfg.quiet else contextlib.nullcontext()
     with quiet:
-        runner = OnPolicyRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device)
+        runner = ResumableRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device)
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
     actor = runner.alg.get_policy()
     baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
+    # everything above validated the settings: only now are other runs' checkpoints set aside
+    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, ids))
     start = 0
     if resume is not None:
         state, it = resume
         runner.alg.load(state, None, strict=True)
+        restore_run_state(runner, state["infos"]["run"])
         start = it + 1
-        runner.current_learning_iteration = start
+        if live_dir is not None:
+            truncate_curves(live_dir, it)
+    MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
+    MetricsWriter.resume = resume is not None
+    MetricsWriter.history = {}
     todo = max(0, cfg.iterations - start)
+    bar = progress(desc="train_gmt", total=cfg.iterations, initial=min(start, cfg.iterations), unit="it")
+    MetricsWriter.bar = bar
     t0 = time.perf_counter()
-    if todo:
-        with quiet:
-            runner.learn(todo, init_at_random_ep_len=False)
+    try:
+        for first, count in chunks(start, cfg.iterations, cfg.save_interval):
+            restart_episodes(runner)
+            runner.current_learning_iteration = first
+            with quiet:
+                runner.learn(count, init_at_random_ep_len=False)
+    finally:
+        bar.close()
+        MetricsWriter.bar = None
     train_time = time.perf_counter() - t0
     actor = runner.alg.get_policy()
     trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
     save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
                 extra={"clip_ids": ids, "gmt": asdict(gmt_cfg)})
-    writer = MetricsWriter.current
-    history = writer.history if writer is not None else {}
+    history = MetricsWriter.history
     steps_run = todo * cfg.num_envs * cfg.num_steps_per_env
     metrics: dict[str, Any] = {
         "baseline": baseline,

@@ -1,0 +1,131 @@
+"""Tracker training reliability: exact resume after a kill, checkpoints never lost, policy files checked."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+from test_gmt_env import TINY, clips, train_files  # noqa: F401 (pytest fixtures)
+
+from phygile.core.params import ParamsError
+from phygile.gmt.train import (
+    GMTTrainConfig,
+    chunks,
+    latest_checkpoint,
+    load_policy,
+    save_policy,
+    train_gmt,
+    truncate_curves,
+)
+from phygile.sim.randomization import DomainRandConfig
+
+RUN = replace(TINY, iterations=5, save_interval=2, num_envs=3, eval_steps=5)
+
+
+def _train(robot, cfg, files, out: Path, live: Path | None, iterations: int) -> dict:
+    motions, difficulty, features = files
+    return train_gmt(replace(RUN, iterations=iterations), cfg, DomainRandConfig(), robot, motions, difficulty, out,
+                     live_dir=live, features_dir=features)
+
+
+def _curves(live: Path) -> dict[str, str]:
+    root = live / "plots" / "metrics"
+    return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.tsv"))}
+
+
+def test_chunks_end_on_checkpoint_iterations():
+    assert chunks(0, 5, 2) == [(0, 1), (1, 2), (3, 2)]
+    assert chunks(3, 5, 2) == [(3, 2)]
+    assert chunks(0, 1, 50) == [(0, 1)]
+    assert chunks(51, 120, 50) == [(51, 50), (101, 19)]
+    assert chunks(5, 5, 2) == []
+
+
+def test_truncate_curves_drops_rows_after_the_checkpoint(tmp_path):
+    f = tmp_path / "plots" / "metrics" / "Metrics" / "mpjpe.tsv"
+    f.parent.mkdir(parents=True)
+    f.write_text("step\tmpjpe\n0\t0.5\n1\t0.4\n2\t0.3\n3\t0.2\n")
+    truncate_curves(tmp_path, 1)
+    assert f.read_text() == "step\tmpjpe\n0\t0.5\n1\t0.4\n"
+
+
+def test_killed_and_resumed_run_equals_uninterrupted(robot, train_files, tmp_path):  # noqa: F811
+    from phygile.gmt import GMTConfig
+
+    gmt = GMTConfig()
+    ref_out, ref_live = tmp_path / "ref", tmp_path / "ref_live"
+    m_ref = _train(robot, gmt, train_files, ref_out, ref_live, 5)
+
+    out, live = tmp_path / "run", tmp_path / "live"
+    _train(robot, gmt, train_files, out, live, 3)  # iterations 0..2: checkpoints model_0, model_2
+    ck = out / "checkpoints"
+    # what a kill during iteration 3 leaves: curve rows past the checkpoint and a checkpoint cut short
+    for tsv in (live / "plots" / "metrics").rglob("*.tsv"):
+        tsv.write_text(tsv.read_text() + "3\t123.0\n")
+    (ck / "model_3.pt").write_bytes(b"cut short")
+    m = _train(robot, gmt, train_files, out, live, 5)
+
+    assert m["start_iteration"] == 3 and m["iterations_run"] == 2
+    assert (ck / "unreadable" / "model_3.pt").is_file()  # set aside, not deleted
+    a = torch.load(ref_out / "policy.pt", weights_only=True)["actor_state_dict"]
+    b = torch.load(out / "policy.pt", weights_only=True)["actor_state_dict"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert m["trained"] == m_ref["trained"]
+    assert _curves(live) == _curves(ref_live)  # no duplicate or stale steps
+
+
+def test_other_settings_set_old_checkpoints_aside(robot, train_files, tmp_path):  # noqa: F811
+    from phygile.gmt import GMTConfig
+
+    out = tmp_path / "run"
+    _train(robot, GMTConfig(), train_files, out, None, 1)
+    ck = out / "checkpoints"
+    assert latest_checkpoint(ck) == (ck / "model_0.pt", 0)
+    motions, difficulty, features = train_files
+    train_gmt(replace(RUN, iterations=1, learning_rate=5e-4), GMTConfig(), DomainRandConfig(), robot, motions,
+              difficulty, out, features_dir=features)
+    aside = [p for p in ck.iterdir() if p.name.startswith("superseded-")]
+    assert len(aside) == 1 and (aside[0] / "model_0.pt").is_file()  # kept, never deleted
+    assert latest_checkpoint(ck) == (ck / "model_0.pt", 0)
+
+
+def test_params_typo_fails_before_anything_is_touched():
+    with pytest.raises(ParamsError, match=r"train_gmt\.learning_rate: expected a number.*1\.0e-3"):
+        GMTTrainConfig.from_params({"learning_rate": "1e-3"})
+    with pytest.raises(ParamsError, match=r"train_gmt\.iterations: must be >= 0"):
+        GMTTrainConfig.from_params({"iterations": -5})
+    with pytest.raises(ParamsError, match=r"train_gmt\.itrations: unknown key \(did you mean 'iterations'\?\)"):
+        GMTTrainConfig.from_params({"itrations": 5})
+    with pytest.raises(ParamsError, match=r"train_gmt\.schedule: must be one of"):
+        GMTTrainConfig.from_params({"schedule": "cosine"})
+
+
+def _policy_file(robot, tmp_path: Path, class_name: str) -> Path:
+    from tensordict import TensorDict
+
+    from phygile.gmt.train import runner_config
+
+    rc = runner_config(TINY)
+    obs = TensorDict({"policy": torch.zeros(1, 616), "critic": torch.zeros(1, 748)}, batch_size=[1])
+    cls_actor = torch.nn.Linear(1, 1)
+    path = tmp_path / "policy.pt"
+    save_policy(path, cls_actor, TINY, obs, 0, 0.25)
+    state = torch.load(path, weights_only=True)
+    state["actor_cfg"] = {**rc["actor"], "class_name": class_name}
+    torch.save(state, path)
+    return path
+
+
+def test_policy_file_cannot_choose_the_imported_code(robot, tmp_path):
+    path = _policy_file(robot, tmp_path, "subprocess:Popen")
+    with pytest.raises(ValueError, match="'subprocess:Popen' is not an allowed actor class"):
+        load_policy(path)
+
+
+def test_truncated_policy_file_names_the_path(robot, tmp_path):
+    path = _policy_file(robot, tmp_path, "rsl_rl.models:MLPModel")
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match=rf"{path.name}: cannot read the policy file"):
+        load_policy(path)
