@@ -3,15 +3,19 @@ stages:
     cmd: python stages/synthesize.py --out data/raw/synth --metrics metrics/synth.json
     deps:
       - stages/synthesize.py
-      - phygile/cli.py
-      - phygile/data/synth
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
       - phygile/data/motion.py
-      - phygile/data/captions.py
+      - phygile/data/synth
+      - phygile/robot/__init__.py
+      - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
-      - phygile/robot/floor.py
-      - phygile/core/io.py
-      - phygile/core/rotations.py
     params:
       - synthesize
       - robot
@@ -25,15 +29,20 @@ stages:
     cmd: python stages/ingest.py --out data/processed/motions.parquet --report data/processed/ingest_report.json
     deps:
       - stages/ingest.py
-      - phygile/cli.py
       - data/raw/synth
-      - phygile/data/ingest.py
-      - phygile/data/formats.py
-      - phygile/data/captions.py
-      - phygile/data/motion.py
-      - phygile/data/errors.py
-      - phygile/robot/g1.py
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
       - phygile/core/rotations.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/motion.py
+      - phygile/robot/__init__.py
+      - phygile/robot/g1.py
     params:
       - ingest
       - features.fps
@@ -46,13 +55,24 @@ stages:
     cmd: python stages/features.py --motions data/processed/motions.parquet --out data/processed/features --stats data/processed/feature_stats.json
     deps:
       - stages/features.py
-      - phygile/cli.py
       - data/processed/motions.parquet
-      - phygile/features
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
       - phygile/data/motion.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/stage.py
+      - phygile/features/stats.py
+      - phygile/robot/__init__.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
-      - phygile/core/rotations.py
     params:
       - features
       - robot
@@ -64,13 +84,20 @@ stages:
     cmd: python stages/label.py --motions data/processed/motions.parquet --manifest data/raw/synth/manifest.json --out data/processed/difficulty.parquet --metrics metrics/label.json
     deps:
       - stages/label.py
-      - phygile/cli.py
       - data/processed/motions.parquet
       - data/raw/synth
-      - phygile/label
-      - phygile/core/text_encoder.py
       - tests/data/human_captions.csv
       - tests/data/human_captions_holdout.csv
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/motion.py
+      - phygile/label
+      - phygile/robot/__init__.py
+      - phygile/robot/g1.py
     params:
       - label
     outs:
@@ -83,12 +110,29 @@ stages:
     cmd: python stages/tags.py --motions data/processed/motions.parquet --out data/processed/asfo.parquet --stats data/processed/tag_stats.json --plot metrics/tag_frequency.csv
     deps:
       - stages/tags.py
-      - phygile/cli.py
       - data/processed/motions.parquet
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
       - phygile/asfo/oversampling.py
       - phygile/asfo/stage.py
-      - phygile/label
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
       - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/motion.py
+      - phygile/label/__init__.py
+      - phygile/label/backends.py
+      - phygile/label/config.py
+      - phygile/label/exemplars.py
+      - phygile/label/lexicon.py
+      - phygile/label/llm.py
+      - phygile/label/offline.py
+      - phygile/label/prompts
+      - phygile/label/schema.py
+      - phygile/label/taxonomy.py
+      - phygile/robot/__init__.py
+      - phygile/robot/g1.py
     params:
       - tags
     outs:
@@ -103,18 +147,43 @@ stages:
       cmd: python stages/train_diffusion.py --variant ${item} --data data/processed --out models/gen/${item} --live metrics/train_diffusion/${item} --summary metrics/train_diffusion_${item}.json
       deps:
         - stages/train_diffusion.py
-        - phygile/cli.py
         - data/processed/features
         - data/processed/feature_stats.json
         - data/processed/motions.parquet
         - data/processed/asfo.parquet
         - data/processed/difficulty.parquet
-        - phygile/gen
-        - phygile/core
+        - phygile/__init__.py
+        - phygile/asfo/__init__.py
+        - phygile/asfo/mirror.py
+        - phygile/core/__init__.py
+        - phygile/core/checkpoint.py
+        - phygile/core/io.py
+        - phygile/core/params.py
+        - phygile/core/progress.py
+        - phygile/core/rotations.py
+        - phygile/core/text_encoder.py
+        - phygile/data/__init__.py
+        - phygile/data/mirror.py
+        - phygile/data/motion.py
+        - phygile/features/__init__.py
+        - phygile/features/dataset.py
+        - phygile/features/extract.py
+        - phygile/features/inverse.py
+        - phygile/features/layout.py
         - phygile/features/mirror.py
         - phygile/features/stats.py
-        - phygile/features/dataset.py
-        - phygile/asfo/mirror.py
+        - phygile/gen/__init__.py
+        - phygile/gen/config.py
+        - phygile/gen/data.py
+        - phygile/gen/denoiser.py
+        - phygile/gen/sampler.py
+        - phygile/gen/schedule.py
+        - phygile/gen/text.py
+        - phygile/gen/tpmoe.py
+        - phygile/gen/train.py
+        - phygile/robot/__init__.py
+        - phygile/robot/g1.py
+        - phygile/robot/kinematics.py
       params:
         - train_diffusion
       outs:
@@ -136,14 +205,31 @@ stages:
     cmd: python stages/train_evaluator.py --motions data/processed/motions.parquet --features data/processed/features --out models/evaluator --metrics metrics/evaluator.json --live metrics/train_evaluator
     deps:
       - stages/train_evaluator.py
-      - phygile/cli.py
       - data/processed/motions.parquet
       - data/processed/features
-      - phygile/eval/evaluator.py
-      - phygile/eval/train_evaluator.py
-      - phygile/eval/representation.py
-      - phygile/features/inverse.py
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/rotations.py
       - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/motion.py
+      - phygile/eval/__init__.py
+      - phygile/eval/evaluator.py
+      - phygile/eval/metrics.py
+      - phygile/eval/representation.py
+      - phygile/eval/train_evaluator.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/robot/__init__.py
+      - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
     params:
       - evaluator
     outs:
@@ -163,16 +249,41 @@ stages:
     cmd: python stages/eval_generation.py --evaluator models/evaluator/evaluator.pt --model ours=models/gen/ours --model no_tpmoe=models/gen/no_tpmoe --features data/processed/features --motions data/processed/motions.parquet --metrics metrics/generation.json --table metrics/generation.md
     deps:
       - stages/eval_generation.py
-      - phygile/cli.py
       - models/evaluator
       - models/gen/ours
       - models/gen/no_tpmoe
       - data/processed/features
       - data/processed/motions.parquet
-      - phygile/eval
-      - phygile/gen
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
+      - phygile/asfo/mirror.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/mirror.py
+      - phygile/data/motion.py
+      - phygile/eval/__init__.py
+      - phygile/eval/evaluator.py
+      - phygile/eval/generation.py
+      - phygile/eval/metrics.py
+      - phygile/eval/representation.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
       - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/mirror.py
+      - phygile/features/stats.py
+      - phygile/gen
+      - phygile/robot/__init__.py
       - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
     params:
       - eval_generation
       - robot
@@ -187,17 +298,34 @@ stages:
     cmd: python stages/train_gmt.py --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --out models/gmt --live metrics/train_gmt --metrics metrics/train_gmt.json
     deps:
       - stages/train_gmt.py
-      - phygile/cli.py
       - data/processed/motions.parquet
       - data/processed/difficulty.parquet
       - data/processed/features/clips.parquet
-      - phygile/gmt
-      - phygile/sim
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/motion.py
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
+      - phygile/gmt/env.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mdp
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/gmt/train.py
+      - phygile/robot/__init__.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
-      - phygile/data/motion.py
-      - phygile/data/ingest.py
-      - phygile/core
+      - phygile/sim
     params:
       - gmt
       - domain_rand
@@ -223,18 +351,37 @@ stages:
     cmd: python stages/eval_tracking.py --policy models/gmt/policy.pt --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --rollouts rollouts --metrics metrics/tracking.json --clips metrics/tracking_clips.json --table metrics/tracking.md
     deps:
       - stages/eval_tracking.py
-      - phygile/cli.py
       - models/gmt/policy.pt
       - data/processed/motions.parquet
       - data/processed/difficulty.parquet
       - data/processed/features/clips.parquet
-      - phygile/gmt
-      - phygile/sim
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/motion.py
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
+      - phygile/gmt/env.py
+      - phygile/gmt/evaluate.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mcap_log.py
+      - phygile/gmt/mdp
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/gmt/train.py
+      - phygile/robot/__init__.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
-      - phygile/data/motion.py
-      - phygile/data/ingest.py
-      - phygile/core
+      - phygile/sim
     params:
       - gmt
       - domain_rand
@@ -254,10 +401,30 @@ stages:
     cmd: python stages/export_onnx.py --policy models/gmt/policy.pt --out models/gmt/policy.onnx --metrics metrics/export_onnx.json
     deps:
       - stages/export_onnx.py
-      - phygile/cli.py
       - models/gmt/policy.pt
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/motion.py
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
       - phygile/gmt/export.py
-      - phygile/gmt/train.py
+      - phygile/gmt/math.py
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/robot/__init__.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/sim/__init__.py
+      - phygile/sim/state.py
     outs:
       - models/gmt/policy.onnx
     metrics:

@@ -1,8 +1,46 @@
-"""DVC stage `train_diffusion@<variant>` (see dvc.yaml): read params, call the library via `phygile train-diffusion`."""
+"""DVC stage ``train_diffusion@<variant>``: the text-to-motion generator (paper appendix "Motion Generation").
 
+``--variant ours`` trains the TP-MoE model, ``no_tpmoe`` the paper's ablation with the same budget. Params:
+``train_diffusion`` (``model`` holds the architecture). A killed run resumes from ``<out>/ckpt.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
 import sys
+from pathlib import Path
 
-from phygile.cli import main
+from phygile.core.io import write_json
+from phygile.core.params import load_params, section
+from phygile.gen.config import GenConfig
+from phygile.gen.train import Paths, TrainConfig, train_generator
+
+VARIANTS = ("ours", "no_tpmoe")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
+    ap.add_argument("--variant", default="ours", choices=VARIANTS)
+    ap.add_argument("--data", default="data/processed", help="folder with features/, motions, asfo, labels")
+    ap.add_argument("--out", default="models/gen/ours")
+    ap.add_argument("--live", default=None, help="dvclive folder for curves")
+    ap.add_argument("--summary", default=None, help="summary metrics JSON (default: <out>/summary.json)")
+    a = ap.parse_args(argv)
+    p = dict(section(load_params(a.params), "train_diffusion"))
+    model_p = dict(p.pop("model", None) or {})
+    if a.variant == "no_tpmoe":
+        model_p["moe_enabled"] = False  # the paper's "Ours w/o TP-MoE"
+    d = Path(a.data)
+    paths = Paths(features=d / "features", motions=d / "motions.parquet", stats=d / "feature_stats.json",
+                  asfo=d / "asfo.parquet", difficulty=d / "difficulty.parquet", out=Path(a.out),
+                  live=Path(a.live) if a.live else None)
+    summary = train_generator(TrainConfig.from_params(p), GenConfig.from_params(model_p), paths)
+    resumed = summary.pop("resumed_from")  # run history, not a result: kept out of the DVC metrics
+    write_json(a.summary or Path(a.out) / "summary.json", summary)
+    print(f"train_diffusion[{a.variant}]: resumed from step {resumed}; {summary}")
+    return 0
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train-diffusion", *sys.argv[1:]]))
+    sys.exit(main())

@@ -10,11 +10,11 @@ import torch
 from test_gmt_env import TINY, clips, train_files  # noqa: F401 (pytest fixtures)
 
 from phygile.core.params import ParamsError
+from phygile.gmt.policy import load_policy
 from phygile.gmt.train import (
     GMTTrainConfig,
     chunks,
     latest_checkpoint,
-    load_policy,
     save_policy,
     train_gmt,
     truncate_curves,

@@ -1,4 +1,4 @@
-"""End to end through the CLI on a small library: synthesize → ingest → features → label → tags.
+"""End to end through the stage scripts on a small library: synthesize → ingest → features → label → tags.
 
 Also the features inverse on real-format clips (written as mjlab CSV, read back by ingest).
 """
@@ -10,6 +10,7 @@ import json
 import numpy as np
 import pytest
 import yaml
+from stage_runner import run_stage
 
 from phygile.cli import main
 from phygile.core.params import load_params
@@ -29,14 +30,14 @@ def run_dir(tmp_path_factory):
     params["label"]["human_eval"] = {}
     (d / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(d / "params.yaml")]
-    assert main([*p, "synthesize", "--out", str(d / "synth"), "--metrics", str(d / "synth.json")]) == 0
-    assert main([*p, "ingest", "--out", str(d / "motions.parquet"), "--report", str(d / "report.json")]) == 0
-    assert main([*p, "features", "--motions", str(d / "motions.parquet"), "--out", str(d / "features"),
-                 "--stats", str(d / "stats.json")]) == 0
-    assert main([*p, "label", "--motions", str(d / "motions.parquet"), "--manifest", str(d / "synth/manifest.json"),
-                 "--out", str(d / "difficulty.parquet"), "--metrics", str(d / "label.json")]) == 0
-    assert main([*p, "tags", "--motions", str(d / "motions.parquet"), "--out", str(d / "asfo.parquet"),
-                 "--stats", str(d / "tag_stats.json"), "--plot", str(d / "freq.csv")]) == 0
+    assert run_stage("synthesize", *p, "--out", str(d / "synth"), "--metrics", str(d / "synth.json")) == 0
+    assert run_stage("ingest", *p, "--out", str(d / "motions.parquet"), "--report", str(d / "report.json")) == 0
+    assert run_stage("features", *p, "--motions", str(d / "motions.parquet"), "--out", str(d / "features"),
+                 "--stats", str(d / "stats.json")) == 0
+    assert run_stage("label", *p, "--motions", str(d / "motions.parquet"), "--manifest", str(d / "synth/manifest.json"),
+                 "--out", str(d / "difficulty.parquet"), "--metrics", str(d / "label.json")) == 0
+    assert run_stage("tags", *p, "--motions", str(d / "motions.parquet"), "--out", str(d / "asfo.parquet"),
+                 "--stats", str(d / "tag_stats.json"), "--plot", str(d / "freq.csv")) == 0
     return d
 
 
@@ -72,8 +73,8 @@ def test_inverse_on_real_format_clips(run_dir, robot):
 def test_rerun_is_byte_identical(run_dir, tmp_path):
     """Same params + seed → same bytes (what keeps dvc.lock stable)."""
     p = ["--params", str(run_dir / "params.yaml")]
-    assert main([*p, "features", "--motions", str(run_dir / "motions.parquet"), "--out", str(tmp_path / "f"),
-                 "--stats", str(tmp_path / "s.json")]) == 0
+    assert run_stage("features", *p, "--motions", str(run_dir / "motions.parquet"), "--out", str(tmp_path / "f"),
+                 "--stats", str(tmp_path / "s.json")) == 0
     for name in ("train.parquet", "clips.parquet"):
         assert (tmp_path / "f" / name).read_bytes() == (run_dir / "features" / name).read_bytes()
     assert (tmp_path / "s.json").read_bytes() == (run_dir / "stats.json").read_bytes()
@@ -161,13 +162,13 @@ def test_eval_generation_table(run_dir, tmp_path):
     params["eval_generation"].update(seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(tmp_path / "params.yaml")]
-    assert main([*p, "train-evaluator", "--motions", str(run_dir / "motions.parquet"), "--features",
-                 str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")]) == 0
+    assert run_stage("train_evaluator", *p, "--motions", str(run_dir / "motions.parquet"), "--features",
+                 str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")) == 0
     _train(run_dir, tmp_path / "gen", 2)
-    assert main([*p, "eval-generation", "--evaluator", str(tmp_path / "ev" / "evaluator.pt"), "--model",
+    assert run_stage("eval_generation", *p, "--evaluator", str(tmp_path / "ev" / "evaluator.pt"), "--model",
                  f"ours={tmp_path / 'gen'}", "--features", str(run_dir / "features"), "--motions",
                  str(run_dir / "motions.parquet"), "--metrics", str(tmp_path / "g.json"), "--table",
-                 str(tmp_path / "g.md")]) == 0
+                 str(tmp_path / "g.md")) == 0
     res = json.loads((tmp_path / "g.json").read_text())
     assert set(res["rows"]) == {"GT", "ours"}
     gt, ours = res["rows"]["GT"], res["rows"]["ours"]
@@ -193,21 +194,28 @@ def test_gmt_stages_through_the_cli(run_dir, tmp_path):
     data = ["--motions", str(run_dir / "motions.parquet"), "--difficulty", str(run_dir / "difficulty.parquet"),
             "--features", str(run_dir / "features")]
     gmt = tmp_path / "gmt"
-    assert main([*p, "train-gmt", *data, "--out", str(gmt), "--metrics", str(tmp_path / "train_gmt.json")]) == 0
+    assert run_stage("train_gmt", *p, *data, "--out", str(gmt), "--metrics", str(tmp_path / "train_gmt.json")) == 0
     tm = json.loads((tmp_path / "train_gmt.json").read_text())
     assert tm["end_iteration"] == 2 and "train_time_s" not in tm  # timings are printed, not DVC metrics
     assert (gmt / "policy.pt").is_file() and (gmt / "checkpoints" / "model_1.pt").is_file()
-    assert main([*p, "eval-tracking", "--policy", str(gmt / "policy.pt"), *data, "--rollouts", str(tmp_path / "roll"),
+    assert run_stage("eval_tracking", *p, "--policy", str(gmt / "policy.pt"), *data, "--rollouts", str(tmp_path / "roll"),
                  "--metrics", str(tmp_path / "tracking.json"), "--clips", str(tmp_path / "clips.json"),
-                 "--table", str(tmp_path / "tracking.md")]) == 0
+                 "--table", str(tmp_path / "tracking.md")) == 0
     res = json.loads((tmp_path / "tracking.json").read_text())
     assert {"trained", "zero_action"} <= set(res) and res["trained"]["overall"]["num_clips"] == res["num_clips"] > 0
     assert "per_clip" not in res["trained"] and len(json.loads((tmp_path / "clips.json").read_text())["trained"])
     assert "| GMT (PPO, MLP) | all |" in (tmp_path / "tracking.md").read_text()
     for name in ("trained", "zero_action"):
         assert read_schemas(tmp_path / "roll" / f"{name}.mcap")["/tf"][0] == "foxglove.FrameTransforms"
-    assert main(["export-onnx", "--policy", str(gmt / "policy.pt"), "--out", str(gmt / "policy.onnx"), "--metrics",
-                 str(tmp_path / "onnx.json")]) == 0
+    assert run_stage("export_onnx", "--policy", str(gmt / "policy.pt"), "--out", str(gmt / "policy.onnx"), "--metrics",
+                 str(tmp_path / "onnx.json")) == 0
     onnx = json.loads((tmp_path / "onnx.json").read_text())
     assert onnx["obs_dim"] == 616 and onnx["parity_max_abs"] < 1e-5
     assert onnx_session(gmt / "policy.onnx").get_inputs()[0].shape[1] == 616
+    # the user CLI calls the same library functions, writing only under --out
+    cli = tmp_path / "cli"
+    assert main([*p, "eval-tracking", "--policy", str(gmt / "policy.pt"), *data, "--out", str(cli)]) == 0
+    assert json.loads((cli / "tracking.json").read_text()) == res
+    assert (cli / "rollouts" / "trained.mcap").is_file() and (cli / "tracking.md").is_file()
+    assert main(["export-onnx", "--policy", str(gmt / "policy.pt"), "--out", str(cli / "p.onnx")]) == 0
+    assert (cli / "p.onnx").read_bytes() == (gmt / "policy.onnx").read_bytes()

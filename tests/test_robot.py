@@ -63,7 +63,7 @@ def test_params_override_gains_and_mjcf(tmp_path):
     assert g.model.actuator("left_knee_joint").gainprm[0] == pytest.approx(kp)
     with pytest.raises(FileNotFoundError, match="MJCF not found"):
         G1(G1Config(mjcf=str(tmp_path / "nope.xml")))
-    with pytest.raises(KeyError, match="unknown keys"):
+    with pytest.raises(KeyError, match="unknown key"):
         G1Config.from_params({"kp": 1})
 
 

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
+from phygile.core.progress import progress as progress_bar
 from phygile.data.motion import read_captions_only
 from phygile.eval.evaluator import Evaluator
 from phygile.eval.metrics import diversity, fid, mean_std, mm_dist, multimodality, physical_metrics, r_precision
@@ -38,17 +38,17 @@ from phygile.robot.g1 import G1
 
 @dataclass
 class EvalGenConfig:
-    seeds: int = 5
-    steps: int | None = 20  # DDIM steps (null = DDPM over all T)
-    guidance: float = 2.5
-    max_frames: int = 90
-    min_frames: int = 16
-    r_batch: int = 32
-    diversity_pairs: int = 300
-    mm_texts: int = 20  # paper protocol: 100
-    mm_samples: int = 10  # paper protocol: 30
-    batch_size: int = 64
-    threads: int = 2
+    seeds: int = bounded(5, ge=1)
+    steps: int | None = bounded(20, ge=1)  # DDIM steps (null = DDPM over all T)
+    guidance: float = bounded(2.5, ge=0)
+    max_frames: int = bounded(90, ge=2)
+    min_frames: int = bounded(16, ge=2)
+    r_batch: int = bounded(32, ge=2)
+    diversity_pairs: int = bounded(300, ge=1)
+    mm_texts: int = bounded(20, ge=1)  # paper protocol: 100
+    mm_samples: int = bounded(10, ge=2)  # paper protocol: 30
+    batch_size: int = bounded(64, ge=1)
+    threads: int = bounded(2, ge=1)
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> EvalGenConfig:
@@ -99,7 +99,7 @@ def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, mod
 
     ref = ev.embed_motion([rep(p.feats[: cfg.max_frames]) for p in pairs])
     runs: dict[str, list[dict[str, float]]] = {"GT": [], **{n: [] for n in gens}}
-    for seed in tqdm(range(cfg.seeds), desc="eval_generation", disable=not progress):
+    for seed in progress_bar(range(cfg.seeds), desc="eval_generation", unit="seed", disable=not progress):
         rng = np.random.default_rng(seed)
         texts, gt, lengths = [], [], []
         for p in pairs:

@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from phygile.core.checkpoint import config_signature, load_checkpoint, restore_rng, rng_state, save_checkpoint
 from phygile.core.io import atomic_path, write_json
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
+from phygile.core.progress import progress as progress_bar
 from phygile.core.text_encoder import cached_encoder
 from phygile.features.dataset import load_clips
 from phygile.features.stats import FeatureStats
@@ -33,20 +33,20 @@ from phygile.gen.sampler import Generator
 
 @dataclass
 class TrainConfig:
-    steps: int = 3000
-    batch_size: int = 32
-    lr: float = 2e-4
-    weight_decay: float = 0.0
-    warmup: int = 100
-    grad_clip: float = 1.0
-    max_frames: int = 120  # 4 s at 30 fps
-    min_frames: int = 16
+    steps: int = bounded(3000, ge=0)
+    batch_size: int = bounded(32, ge=1)
+    lr: float = bounded(2e-4, gt=0)
+    weight_decay: float = bounded(0.0, ge=0)
+    warmup: int = bounded(100, ge=0)
+    grad_clip: float = bounded(1.0, gt=0)
+    max_frames: int = bounded(120, ge=2)  # 4 s at 30 fps
+    min_frames: int = bounded(16, ge=2)
     mirror: bool = True  # ASFO rarity mirroring
-    ckpt_every: int = 500
-    log_every: int = 50
-    val_every: int = 500
+    ckpt_every: int = bounded(500, ge=1)
+    log_every: int = bounded(50, ge=1)
+    val_every: int = bounded(500, ge=1)
     seed: int = 0
-    threads: int = 2
+    threads: int = bounded(2, ge=1)
     encoder: str | None = None  # null = bundled MiniLM
 
     @classmethod
@@ -119,8 +119,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     model.train()
     history: list[dict[str, float]] = []
     val_loss = math.nan
-    bar = tqdm(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
-               disable=not progress, initial=start, total=tcfg.steps)
+    bar = progress_bar(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
+                       disable=not progress, initial=start, total=tcfg.steps)
     for step in bar:
         batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
         for group in opt.param_groups:

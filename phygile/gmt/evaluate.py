@@ -31,7 +31,8 @@ import pandas as pd
 import torch
 from tensordict import TensorDict
 
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
+from phygile.core.progress import progress
 from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
@@ -55,11 +56,11 @@ class TrackingEvalConfig:
     exclude_levels: tuple[int, ...] = ()
     domain_rand: bool = False
     obs_noise: bool = False
-    max_envs: int = 64  # clips evaluated per batch of envs
-    mcap_clips: int = 4  # clips written to each policy's MCAP file
+    max_envs: int = bounded(64, ge=1)  # clips evaluated per batch of envs
+    mcap_clips: int = bounded(4, ge=0)  # clips written to each policy's MCAP file
     seed: int = 0
-    nthread: int = 0
-    torch_threads: int = 1
+    nthread: int = bounded(0, ge=0)
+    torch_threads: int = bounded(1, ge=1)
 
     def __post_init__(self) -> None:
         if self.levels is not None:
@@ -184,6 +185,7 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
     dr = replace(dr_cfg, enabled=cfg.domain_rand and dr_cfg.enabled)
     result: dict[str, Any] = {"num_clips": len(clips), "split": cfg.split,
                               "clips": [{"clip_id": c.clip_id, "level": lv} for c, lv in zip(clips, levels, strict=True)]}
+    bar = progress(desc="eval_tracking", total=len(policies) * len(clips), unit="clip")
     for name, policy in policies.items():
         rows: list[dict[str, Any]] = []
         recs: list[_Recording] = []
@@ -195,6 +197,8 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
             batch_rows, batch_recs = _run_batch(env, policy, record)
             rows += batch_rows
             recs += batch_recs
+            bar.set_postfix(policy=name, success=f"{np.mean([r['success'] for r in rows]):.2f}", refresh=False)
+            bar.update(len(order))
         per_level = {}
         for lv in sorted(set(levels)):
             per_level[str(lv)] = _aggregate([r for r, c_lv in zip(rows, levels, strict=True) if c_lv == lv])
@@ -203,6 +207,7 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
         if rollout_dir is not None and recs:
             Path(rollout_dir).mkdir(parents=True, exist_ok=True)
             _write_mcap(Path(rollout_dir) / f"{name}.mcap", robot, recs, rows, 1.0 / lib.fps)
+    bar.close()
     return result
 
 
@@ -225,3 +230,24 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
         for lv, a in result[key]["per_level"].items():
             lines.append(row(label, lv, a))
     return "\n".join(lines) + "\n"
+
+
+#: row labels of the tracking table
+POLICY_LABELS = {"trained": "GMT (PPO, MLP)", "zero_action": "Zero action"}
+
+
+def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
+                         policy_path: str | Path, motions_path: str | Path, difficulty_path: str | Path,
+                         features_dir: str | Path, rollout_dir: str | Path | None = None
+                         ) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """A ``policy.pt`` (:func:`~phygile.gmt.policy.load_policy`) against the zero-action baseline:
+    (metrics without the per-clip rows, per-clip rows with the clip list, markdown table)."""
+    from phygile.gmt.policy import load_policy
+
+    actor, meta = load_policy(policy_path)
+    policies: dict[str, Policy] = {"trained": lambda obs: actor(obs), "zero_action": zero_action_policy}
+    result = evaluate_tracking(cfg, gmt_cfg, dr_cfg, robot, policies, motions_path, difficulty_path, features_dir,
+                               rollout_dir=rollout_dir, action_scale=meta["action_scale"])
+    per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
+    table = f"# Motion tracking ({cfg.split} split)\n\n" + markdown_table(result, POLICY_LABELS)
+    return result, per_clip, table

@@ -137,3 +137,20 @@ def random_observations(actor: nn.Module, obs_dim: int, n: int = 256, seed: int 
     mean = norm.mean.detach().cpu().double().numpy().reshape(-1)
     std = norm.std.detach().cpu().double().numpy().reshape(-1)
     return (mean + scale * std * z).astype(np.float32)
+
+
+def export_policy_file(policy_path: str | os.PathLike[str], out: str | os.PathLike[str],
+                       max_parity: float = 1e-5) -> dict[str, float | int]:
+    """``policy.pt`` → ONNX at ``out``, only if its outputs match torch within ``max_parity`` on observations in
+    the trained normalizer's range (:func:`random_observations`); returns the export metrics."""
+    from phygile.gmt.policy import load_policy
+
+    actor, meta = load_policy(policy_path)
+    obs_dim = int(sum(meta["obs_shapes"][g][0] for g in meta["obs_groups"]["actor"]))
+    with atomic_path(out) as tmp:  # a policy that fails the parity check never reaches ``out``
+        module = export_policy_onnx(actor, None, obs_dim, tmp)
+        parity = check_parity(module, tmp, obs=random_observations(actor, obs_dim))
+        if parity >= max_parity:
+            raise ValueError(f"{out}: the ONNX graph differs from the torch policy by {parity:.2e} (>= {max_parity:g})")
+    return {"obs_dim": obs_dim, "num_actions": int(meta["num_actions"]), "iteration": int(meta["iteration"]),
+            "parity_max_abs": float(parity)}

@@ -41,7 +41,6 @@ from typing import Any
 import pandas as pd
 import torch
 from rsl_rl.runners import OnPolicyRunner
-from rsl_rl.utils import resolve_class
 from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
@@ -53,6 +52,7 @@ from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary
+from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
 
@@ -61,15 +61,6 @@ log = logging.getLogger(__name__)
 
 #: checkpoint layout version: part of the run signature (checkpoints of an older layout are superseded)
 RESUME_FORMAT = 2
-
-#: actor classes a ``policy.pt`` may name (the file is data: it never chooses what code is imported)
-ACTOR_CLASSES: set[str] = {"rsl_rl.models:MLPModel", "rsl_rl.models.MLPModel", "MLPModel"}
-
-
-def register_actor_class(name: str) -> None:
-    """Allow ``policy.pt`` files to name the actor class ``name`` (``module:Class``), e.g. a plug-in MoE actor."""
-    ACTOR_CLASSES.add(name)
-
 
 @dataclass
 class GMTTrainConfig:
@@ -378,47 +369,9 @@ def resolve_action_scale(value: float | str, robot: G1) -> float | torch.Tensor:
 
 def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainConfig, obs: TensorDict,
                 iteration: int, action_scale: float | torch.Tensor, extra: dict[str, Any] | None = None) -> None:
-    """Write the actor (state dict + how to rebuild it) atomically; loadable with ``weights_only=True``."""
+    """Write the trained actor as ``policy.pt`` (:func:`phygile.gmt.policy.write_policy`)."""
     rc = runner_config(train_cfg)
-    state = {
-        "format": "phygile.gmt.policy/1",
-        "actor_cfg": rc["actor"],
-        "obs_groups": rc["obs_groups"],
-        "obs_shapes": {k: list(obs[k].shape[1:]) for k in obs.keys()},
-        "num_actions": int(NUM_DOF),
-        "action_scale": action_scale.tolist() if isinstance(action_scale, torch.Tensor) else float(action_scale),
-        "iteration": int(iteration),
-        "actor_state_dict": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
-        **(extra or {}),
-    }
-    save_checkpoint(path, state)
-
-
-def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
-    """(actor in eval mode, the file's metadata) from :func:`save_policy`'s file (``weights_only=True``).
-
-    The actor class named in the file must be one of :data:`ACTOR_CLASSES`; an unreadable or cut-short file
-    raises ``ValueError`` naming the path.
-    """
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # truncated / not a torch file / contains non-tensor objects
-        raise ValueError(f"{path}: cannot read the policy file ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict) or state.get("format") != "phygile.gmt.policy/1":
-        fmt = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise ValueError(f"{path}: not a phygile GMT policy file (format {fmt!r})")
-    name = state.get("actor_cfg", {}).get("class_name")
-    if name not in ACTOR_CLASSES:
-        raise ValueError(f"{path}: actor class {name!r} is not an allowed actor class {sorted(ACTOR_CLASSES)} "
-                         "(register_actor_class() adds a plug-in)")
-    cls, kw = resolve_class(state["actor_cfg"])
-    dummy = TensorDict({k: torch.zeros(1, *s) for k, s in state["obs_shapes"].items()}, batch_size=[1])
-    actor = cls(dummy, state["obs_groups"], "actor", state["num_actions"], **kw).to(device)
-    actor.load_state_dict(state.pop("actor_state_dict"))
-    actor.eval()
-    return actor, state
+    write_policy(path, actor, rc["actor"], rc["obs_groups"], obs, NUM_DOF, iteration, action_scale, extra)
 
 
 # -- resume ------------------------------------------------------------------------------------------------------

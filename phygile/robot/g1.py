@@ -19,7 +19,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
 
 NUM_DOF = 29
 
@@ -96,10 +96,10 @@ class G1Config:
     """Robot params (``params.yaml: robot``). ``mjcf: null`` means the bundled Menagerie G1."""
 
     mjcf: str | None = None
-    sim_dt: float = 0.005
-    decimation: int = 4
-    natural_freq_hz: float = 10.0
-    damping_ratio: float = 2.0
+    sim_dt: float = bounded(0.005, gt=0, le=0.05)
+    decimation: int = bounded(4, ge=1)
+    natural_freq_hz: float = bounded(10.0, gt=0)
+    damping_ratio: float = bounded(2.0, ge=0)
     armature: dict[str, float] = field(default_factory=lambda: dict(MOTOR_ARMATURE))
     effort: dict[str, float] = field(default_factory=lambda: dict(MOTOR_EFFORT))
     add_floor: bool = True

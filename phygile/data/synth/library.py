@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from phygile.core.io import atomic_path, write_json
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
+from phygile.core.progress import progress
 from phygile.core.rotations import wxyz_to_xyzw
 from phygile.data.motion import Caption, MotionClip
 from phygile.data.synth import captions as cap
@@ -33,12 +33,12 @@ from phygile.robot.g1 import G1
 class SynthConfig:
     """``params.yaml: synth``."""
 
-    num_clips: int = 240
-    fps: float = 50.0
-    min_seconds: float = 3.0
-    max_seconds: float = 8.0
+    num_clips: int = bounded(240, ge=1)
+    fps: float = bounded(50.0, gt=0)
+    min_seconds: float = bounded(3.0, gt=0)
+    max_seconds: float = bounded(8.0, gt=0)
     seed: int = 0
-    captions_per_clip: int = 3
+    captions_per_clip: int = bounded(3, ge=1)
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> SynthConfig:
@@ -153,7 +153,7 @@ def synthesize(cfg: SynthConfig, robot: G1, out_dir: str | os.PathLike[str],
     with atomic_path(out_dir) as tmp:
         (tmp / "motions").mkdir(parents=True)
         (tmp / "texts").mkdir()
-        for i in tqdm(range(cfg.num_clips), desc="synth", unit="clip", disable=cfg.num_clips < 20):
+        for i in progress(range(cfg.num_clips), desc="synthesize", unit="clip", disable=cfg.num_clips < 20):
             rng = np.random.default_rng(children[i])
             names, seconds = sample_families(rng, cfg.min_seconds, cfg.max_seconds)
             if families:
