@@ -25,6 +25,8 @@ class Reply:
     raw_body: str | None = None
     headers: dict[str, str] = field(default_factory=dict)
     delay_s: float = 0.0
+    trickle_s: float = 0.0  # > 0: send the body one byte at a time, this long apart
+    send_length: bool = True  # False: no Content-Length (the body ends when the connection closes)
 
 
 class FakeLLM:
@@ -63,22 +65,38 @@ def make_handler(fake: FakeLLM) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
         def do_POST(self) -> None:
             length = int(self.headers.get("Content-Length", "0"))
-            body = json.loads(self.rfile.read(length) or b"null")
-            reply = fake.next_reply({"path": self.path, "headers": dict(self.headers), "json": body})
+            self.respond(json.loads(self.rfile.read(length) or b"null"))
+
+        def do_GET(self) -> None:  # where urllib's default opener sends a redirected POST
+            self.respond(None)
+
+        def respond(self, body: Any) -> None:
+            reply = fake.next_reply({"path": self.path, "method": self.command, "headers": dict(self.headers),
+                                     "json": body})
             try:
                 time.sleep(reply.delay_s)
-                payload = fake.body_of(reply, body)
+                payload = fake.body_of(reply, body or {})
                 self.send_response(reply.status)
                 self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(payload)))
+                if reply.send_length:
+                    self.send_header("Content-Length", str(len(payload)))
                 for name, value in reply.headers.items():
                     self.send_header(name, value)
                 self.end_headers()
-                self.wfile.write(payload)
+                self.write_body(payload, reply.trickle_s)
             except (BrokenPipeError, ConnectionResetError):
                 pass  # the client timed out and went away
             finally:
                 fake.done()
+
+        def write_body(self, payload: bytes, trickle_s: float) -> None:
+            if trickle_s <= 0:
+                self.wfile.write(payload)
+                return
+            for i in range(len(payload)):
+                self.wfile.write(payload[i : i + 1])
+                self.wfile.flush()
+                time.sleep(trickle_s)
 
         def log_message(self, format: str, *args: Any) -> None:
             pass

@@ -70,6 +70,7 @@ def test_success_sends_openai_request(server: FakeLLM, tmp_path: Path) -> None:
         "cache_hits": 0,
         "cache_writes": 1,
         "failures": 0,
+        "skipped": 0,
     }
 
 

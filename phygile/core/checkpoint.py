@@ -2,12 +2,16 @@
 
 A checkpoint is a plain dict of tensors and primitives (step, model / optimizer state, numpy and torch RNG
 states, and a ``signature`` of the config that produced it). A checkpoint from other params is ignored.
+A checkpoint that cannot be read (cut short, not a torch file, not a dict, or holding objects that
+``weights_only=True`` refuses) is logged with its path, moved aside to ``<name>.corrupt`` and treated as
+missing, so the run starts from scratch instead of failing on it forever.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -16,6 +20,8 @@ import numpy as np
 import torch
 
 from phygile.core.io import atomic_path
+
+log = logging.getLogger(__name__)
 
 
 def config_signature(*configs: Any) -> str:
@@ -29,13 +35,42 @@ def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> None
         torch.save(state, tmp)
 
 
-def load_checkpoint(path: str | os.PathLike[str], signature: str) -> dict[str, Any] | None:
-    """The checkpoint at ``path`` if it exists and was made with the same config signature, else None."""
+def quarantine(path: str | os.PathLike[str], reason: str) -> Path:
+    """Move an unreadable checkpoint aside to ``<name>.corrupt`` (replacing an older one) and log it."""
     path = Path(path)
-    if not path.exists():
+    aside = path.with_name(path.name + ".corrupt")
+    try:
+        os.replace(path, aside)
+    except OSError as e:
+        log.warning("unreadable checkpoint %s (%s) could not be moved aside (%s); ignoring it", path, reason, e)
+        return path
+    log.warning("unreadable checkpoint %s (%s): moved to %s; training starts from scratch", path, reason, aside)
+    return aside
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The state dict at ``path`` (``weights_only=True``); None when there is none or it is unreadable.
+
+    An unreadable file is moved aside by :func:`quarantine`.
+    """
+    path = Path(path)
+    if not path.is_file():
         return None
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    return state if state.get("signature") == signature else None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for a bad file
+        quarantine(path, f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else 'no detail'}")
+        return None
+    if not isinstance(state, dict):
+        quarantine(path, f"holds a {type(state).__name__}, not a dict")
+        return None
+    return state
+
+
+def load_checkpoint(path: str | os.PathLike[str], signature: str) -> dict[str, Any] | None:
+    """The checkpoint at ``path`` if it is readable and was made with the same config signature, else None."""
+    state = read_checkpoint(path)
+    return state if state is not None and state.get("signature") == signature else None
 
 
 def rng_state(rng: np.random.Generator) -> dict[str, Any]:

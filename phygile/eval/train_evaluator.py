@@ -14,7 +14,8 @@ from the negatives. AdamW, linear warm-up then cosine decay to 0, gradient clipp
 Checkpoint every ``ckpt_every`` steps (and when stopped by ``max_steps``) to ``out_dir/ckpt.pt``: model,
 optimizer, step, torch and numpy RNG states, plus a signature of config + seed + data. A run finds it and
 continues from that step, bit-identical on the same machine to an uninterrupted run (a kill loses at most
-the steps since the last checkpoint). The final frozen model goes to ``out_dir/evaluator.pt`` +
+the steps since the last checkpoint; an unreadable checkpoint is moved aside to ``ckpt.pt.corrupt`` with a
+warning and training restarts from step 0). The final frozen model goes to ``out_dir/evaluator.pt`` +
 ``evaluator.json``; the checkpoint is then removed (``keep_checkpoint`` keeps it).
 
 Reported: R-precision (top 1/2/3, batches of ``r_batch`` = 32 pairs, or the whole split when smaller —
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from phygile.core.checkpoint import read_checkpoint
 from phygile.core.io import atomic_path
 from phygile.core.params import check_keys
 from phygile.data.motion import read_motions
@@ -240,8 +242,8 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         rng = np.random.default_rng(seed)
         step, loss_sum, loss_n = 0, 0.0, 0
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True) if ckpt_path.exists() else None
-        if ck is not None and ck["signature"] != sig:
+        ck = read_checkpoint(ckpt_path)
+        if ck is not None and ck.get("signature") != sig:
             print(f"evaluator: ignoring {ckpt_path} (made with another config / seed / dataset); training afresh")
             ck = None
         if ck is not None:

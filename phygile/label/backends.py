@@ -3,7 +3,9 @@
 The LLM backend asks any OpenAI-compatible chat-completions server (DeepSeek, vLLM, Ollama, llama.cpp)
 with the versioned prompts in ``phygile/label/prompts/``; replies are JSON validated against a schema.
 A reply that stays malformed or invalid after the client's retries falls back to the offline labeler,
-with ``fallback_reason`` set.
+with ``fallback_reason`` set. When more than ``llm.max_fallback_fraction`` of a batch falls back, the
+failure is systemic (no key, bad key, server down or hanging) and :class:`LLMFallbackError` fails the stage
+(:meth:`LLMBackend.check_fallbacks`; ``label`` checks each labeled set, ``tags_many`` checks itself).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Any, Protocol
 
 from phygile.data.motion import Caption
 from phygile.label.lexicon import LEXICON
-from phygile.label.llm import ChatClient, ChatConfig
+from phygile.label.llm import ChatClient, ChatConfig, LLMError
 from phygile.label.offline import OfflineLabeler
 from phygile.label.prompts import load_prompt
 from phygile.label.taxonomy import LABEL_SCHEMA, SUBDIMENSIONS, DifficultyLabel
@@ -25,6 +27,10 @@ TAGS_SCHEMA: dict[str, Any] = {
     "required": ["tags"],
     "properties": {"tags": {"type": "array", "items": {"type": "string", "minLength": 1}}},
 }
+
+
+class LLMFallbackError(LLMError):
+    """Too many items fell back to the offline labeler: the LLM backend is failing as a whole."""
 
 
 class Labeler(Protocol):
@@ -76,6 +82,23 @@ class LLMBackend:
         self.client = ChatClient(cfg)
         self.model = cfg.model
         self.fallback = fallback
+        self.max_fallback_fraction = cfg.max_fallback_fraction
+
+    def check_fallbacks(self, reasons: Sequence[str | None], what: str) -> None:
+        """Raise :class:`LLMFallbackError` when more than ``max_fallback_fraction`` of ``reasons`` are set.
+
+        ``reasons`` holds one fallback reason per item (None: the LLM answered); ``what`` names the stage.
+        """
+        failed = [r for r in reasons if r is not None]
+        n = len(reasons)
+        if not n or len(failed) <= self.max_fallback_fraction * n:
+            return
+        raise LLMFallbackError(
+            f"{what}: {len(failed)} of {n} items ({len(failed) / n:.0%}) fell back to the offline labeler, more than "
+            f"llm.max_fallback_fraction = {self.max_fallback_fraction}: the LLM backend is failing as a whole (check "
+            f"the server at {self.client.cfg.base_url}, the model and the {self.client.cfg.api_key_env or 'API key'} "
+            f"variable). First failure: {failed[0]}"
+        )
 
     def label_many(self, items: Sequence[Item]) -> list[DifficultyLabel]:
         replies = self.client.map_json([_messages("difficulty_v1", caps) for _, caps in items], LABEL_SCHEMA)
@@ -95,11 +118,15 @@ class LLMBackend:
         return out
 
     def tags_many(self, items: Sequence[Item]) -> list[list[str]]:
+        """Tags per item; raises :class:`LLMFallbackError` when too many requests failed (see ``check_fallbacks``)."""
         vocab = tag_vocabulary()
         allowed = set(vocab)
         msgs = [_messages("tags_v1", caps, vocabulary=", ".join(vocab)) for _, caps in items]
+        replies = self.client.map_json(msgs, TAGS_SCHEMA)
+        self.check_fallbacks([f"{type(r).__name__}: {r}"[:300] if isinstance(r, Exception) else None for r in replies],
+                             "tags")
         out = []
-        for (_, caps), rep in zip(items, self.client.map_json(msgs, TAGS_SCHEMA), strict=True):
+        for (_, caps), rep in zip(items, replies, strict=True):
             tags = None if isinstance(rep, Exception) else sorted(
                 {t for t in rep["tags"] if t.removesuffix("_left").removesuffix("_right") in allowed})
             out.append(tags if tags else self.fallback.labeler.tags(list(caps)))

@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 
 from phygile.core.io import atomic_path
 from phygile.data.motion import read_captions_only
-from phygile.label.backends import make_backend
+from phygile.label.backends import Item, Labeler, LLMBackend, make_backend
 from phygile.label.taxonomy import GROUPS, SUBDIMENSIONS, DifficultyLabel, group_of
 
 
@@ -59,14 +59,25 @@ def read_human_set(path: Path) -> list[tuple[str, int]]:
         return [(row["text"], int(row["level"])) for row in csv.DictReader(f)]
 
 
-def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path) -> dict[str, Any]:
-    """Label every clip; return the metrics (library accuracy vs the synth manifest, human-caption set)."""
-    backend = make_backend(p)
-    items = read_captions_only(motions)
+def _label_checked(backend: Labeler, items: Sequence[Item], what: str) -> list[DifficultyLabel]:
+    """``backend.label_many``; an LLM backend fails (``LLMFallbackError``) when too many items fell back."""
     labels = backend.label_many(items)
-    write_labels(out, labels, p.get("exclude_levels", [11, 12]))
+    if isinstance(backend, LLMBackend):
+        backend.check_fallbacks([lab.fallback_reason for lab in labels], what)
+    return labels
+
+
+def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path) -> dict[str, Any]:
+    """Label every clip, write ``out``; return the metrics (library accuracy vs the synth manifest, human sets).
+
+    With the LLM backend, raises ``LLMFallbackError`` before writing ``out`` when more than
+    ``llm.max_fallback_fraction`` of the clips (or of a human-caption set) fell back to the offline labeler.
+    """
+    backend = make_backend(p)
+    excluded = set(p.get("exclude_levels", [11, 12]))
+    labels = _label_checked(backend, read_captions_only(motions), "label")
     metrics: dict[str, Any] = {"backend": backend.name, "clips": len(labels),
-                               "excluded": sum(lab.level in set(p.get("exclude_levels", [11, 12])) for lab in labels),
+                               "excluded": sum(lab.level in excluded for lab in labels),
                                "fallbacks": sum(lab.fallback_reason is not None for lab in labels),
                                "level_counts": {str(k): sum(lab.level == k for lab in labels) for k in range(1, 13)}}
     if manifest is not None and Path(manifest).exists():
@@ -75,9 +86,10 @@ def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path
         metrics["library"] = accuracy([a for a, _ in pairs], [b for _, b in pairs])
     for name, path in (p.get("human_eval") or {}).items():
         rows = read_human_set(Path(path))
-        hl = backend.label_many([(f"{name}_{i}", [text]) for i, (text, _) in enumerate(rows)])
+        hl = _label_checked(backend, [(f"{name}_{i}", [text]) for i, (text, _) in enumerate(rows)], f"label ({name})")
         metrics[name] = accuracy([lv for _, lv in rows], [lab.level for lab in hl])
     client = getattr(backend, "client", None)
     if client is not None:
         metrics["llm_stats"] = client.stats.as_dict()
+    write_labels(out, labels, p.get("exclude_levels", [11, 12]))  # last: a failed check leaves no artifact
     return metrics
