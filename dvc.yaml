@@ -212,6 +212,7 @@ stages:
       - phygile/core/checkpoint.py
       - phygile/core/io.py
       - phygile/core/params.py
+      - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/core/text_encoder.py
       - phygile/data/__init__.py

@@ -40,7 +40,8 @@ import torch
 
 from phygile.core.checkpoint import read_checkpoint
 from phygile.core.io import atomic_path
-from phygile.core.params import check_keys
+from phygile.core.params import bounded, validate
+from phygile.core.progress import progress as progress_bar
 from phygile.data.motion import read_motions
 from phygile.eval.evaluator import Evaluator, EvaluatorConfig, info_nce, pad_batch, sentence_features
 from phygile.eval.metrics import diversity, mm_dist, r_precision
@@ -57,18 +58,18 @@ class TrainEvaluatorConfig:
     """``params.yaml: evaluator`` (the architecture under ``model``). Defaults train in < 2 min on 2 CPU cores."""
 
     model: EvaluatorConfig = field(default_factory=EvaluatorConfig)
-    steps: int = 300
-    batch_size: int = 64
-    lr: float = 5e-4
-    weight_decay: float = 0.01
-    warmup_steps: int = 50
-    grad_clip: float = 1.0
+    steps: int = bounded(300, ge=0)
+    batch_size: int = bounded(64, ge=2)
+    lr: float = bounded(5e-4, gt=0)
+    weight_decay: float = bounded(0.01, ge=0)
+    warmup_steps: int = bounded(50, ge=0)
+    grad_clip: float = bounded(1.0, ge=0)
     min_frames: int = 45  # shortest training window (frames)
-    ckpt_every: int = 100
-    log_every: int = 50
-    eval_repeats: int = 10  # caption draws averaged in the reported R-precision
+    ckpt_every: int = bounded(100, ge=1)
+    log_every: int = bounded(50, ge=1)
+    eval_repeats: int = bounded(10, ge=1)  # caption draws averaged in the reported R-precision
     r_batch: int = 32  # HumanML3D R-precision batch
-    num_threads: int = 2
+    num_threads: int = bounded(2, ge=1)
     dvclive: bool = False  # log to dvclive/train_evaluator (when dvclive imports)
     keep_checkpoint: bool = False
 
@@ -76,7 +77,7 @@ class TrainEvaluatorConfig:
     def from_params(cls, p: dict[str, Any] | None) -> TrainEvaluatorConfig:
         p = dict(p or {})
         model = EvaluatorConfig.from_params(p.pop("model", None))
-        check_keys(cls, p, "evaluator")
+        validate(cls, p, "evaluator")
         cfg = cls(model=model, **p)
         cfg.validate()
         return cfg
@@ -264,9 +265,7 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
             except Exception:  # optional: never fail training over logging
                 live = None
         history: list[tuple[int, float]] = []
-        from tqdm import tqdm
-
-        bar = tqdm(total=cfg.steps, initial=start, desc="evaluator", disable=not progress, mininterval=1.0)
+        bar = progress_bar(total=cfg.steps, initial=start, desc="train_evaluator", disable=not progress)
         t0 = time.perf_counter()
         model.train()
         while step < stop:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from phygile.core.params import check_keys, from_params
+from phygile.core.params import bounded, check_keys, from_params
 from phygile.robot.g1 import G1, JOINT_NAMES, NUM_DOF
 
 #: The 14 tracked bodies (paper, GMT appendix "Body Selection"; BeyondMimic's G1 set).
@@ -54,7 +54,7 @@ FRAME_DIM = 2 * NUM_DOF + 3 + 4
 class MotionConfig:
     """Motion library (``gmt.motion``)."""
 
-    fps: float = 50.0  # every clip is resampled to the control rate
+    fps: float = bounded(50.0, gt=0)  # every clip is resampled to the control rate
     weight_by_duration: bool = True  # UniformSampler: clip ∝ duration (else uniform over clips)
 
     @classmethod
@@ -72,14 +72,14 @@ class ObsConfig:
 
     anchor_body: str = "torso_link"  # or "pelvis"
     short_horizon: tuple[int, ...] = (1, 2)
-    long_horizon: int = 5
-    long_stride: int = 20
+    long_horizon: int = bounded(5, ge=0)
+    long_stride: int = bounded(20, ge=1)
     # uniform noise half-widths (policy group only)
     noise: bool = True
-    noise_anchor_ori: float = 0.05
-    noise_ang_vel: float = 0.2
-    noise_joint_pos: float = 0.01
-    noise_joint_vel: float = 0.5
+    noise_anchor_ori: float = bounded(0.05, ge=0)
+    noise_ang_vel: float = bounded(0.2, ge=0)
+    noise_joint_pos: float = bounded(0.01, ge=0)
+    noise_joint_vel: float = bounded(0.5, ge=0)
 
     def __post_init__(self) -> None:
         self.short_horizon = tuple(int(k) for k in self.short_horizon)
@@ -120,21 +120,21 @@ class RewardConfig:
     """
 
     anchor_pos_w: float = 0.8
-    anchor_pos_sigma: float = 0.2
+    anchor_pos_sigma: float = bounded(0.2, gt=0)
     anchor_ori_w: float = 0.5
-    anchor_ori_sigma: float = 0.4
+    anchor_ori_sigma: float = bounded(0.4, gt=0)
     body_pos_w: float = 1.0
-    body_pos_sigma: float = 0.3
+    body_pos_sigma: float = bounded(0.3, gt=0)
     body_ori_w: float = 1.0
-    body_ori_sigma: float = 0.4
+    body_ori_sigma: float = bounded(0.4, gt=0)
     body_lin_vel_w: float = 1.0
-    body_lin_vel_sigma: float = 1.0
+    body_lin_vel_sigma: float = bounded(1.0, gt=0)
     body_ang_vel_w: float = 1.0
-    body_ang_vel_sigma: float = 3.14
+    body_ang_vel_sigma: float = bounded(3.14, gt=0)
     action_rate_w: float = -0.1
     joint_limit_w: float = -10.0
     undesired_contacts_w: float = -0.1
-    contact_threshold: float = 1.0  # N
+    contact_threshold: float = bounded(1.0, ge=0)  # N
     scale_by_dt: bool = False
     dt: float = 0.02  # control step (s), used only when scale_by_dt
 
@@ -147,10 +147,10 @@ class RewardConfig:
 class TerminationConfig:
     """Early terminations (paper, GMT appendix; mjlab ``tracking`` terminations; ``gmt.terminations``)."""
 
-    root_z_threshold: float = 0.3  # |z_pelvis − z_pelvis_ref| (m)
-    anchor_gravity_threshold: float = 0.8  # |g_z(robot anchor) − g_z(ref anchor)|, projected gravity
-    ee_z_threshold: float = 0.3  # any end effector |z − z_ref| (m)
-    episode_length_s: float = 10.0
+    root_z_threshold: float = bounded(0.3, gt=0)  # |z_pelvis − z_pelvis_ref| (m)
+    anchor_gravity_threshold: float = bounded(0.8, gt=0)  # |g_z(robot anchor) − g_z(ref anchor)|, projected gravity
+    ee_z_threshold: float = bounded(0.3, gt=0)  # any end effector |z − z_ref| (m)
+    episode_length_s: float = bounded(10.0, gt=0)
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> TerminationConfig:
