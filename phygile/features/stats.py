@@ -3,7 +3,9 @@
 The blocks root angular velocity (0–2), root linear velocity (3–5), root height (6), p_ric (7–42) and
 local velocities (217–255) are z-scored with a **per-dimension** mean and std computed over all
 training frames; the 6D rotations (43–216, already unit-scale) and the contact flags (256–261) keep
-mean 0 / std 1 (identity). std is floored at 1e-6 so constant dimensions stay finite.
+mean 0 / std 1 (identity). std is floored per block at a physical resolution (:data:`STD_FLOORS`: 0.05
+rad/s, 0.02 m/s, 1 cm, 1 cm, 0.02 m/s) — a dimension that barely varies in the training data (the pelvis
+roll rate of a procedural library) must not turn an ordinary value of real motion into |z| ≈ 10⁵.
 
 ``stats.json`` (written atomically with :func:`write_json`)::
 
@@ -23,7 +25,17 @@ import numpy as np
 from phygile.core.io import read_json, write_json
 from phygile.features import layout as L
 
-STD_FLOOR = 1e-6
+#: per-block std floor (physical units of the block): below it a z-score would amplify sensor-level noise
+STD_FLOORS: dict[str, float] = {"root_angvel": 0.05, "root_linvel": 0.02, "root_height": 0.01, "p_ric": 0.01,
+                                "local_vel": 0.02}
+
+
+def std_floor() -> np.ndarray:
+    """(262,) the floor of every dimension (1 outside the normalized blocks, which keep std 1)."""
+    floor = np.ones(L.DIM)
+    for name, value in STD_FLOORS.items():
+        floor[L.SLICES[name]] = value
+    return floor
 
 
 @dataclass
@@ -105,5 +117,5 @@ def compute_stats(frames: np.ndarray | Iterable[np.ndarray]) -> FeatureStats:
     if n == 0:
         raise ValueError("compute_stats: no frames")
     mask = L.normalized_mask()
-    std = np.maximum(np.sqrt(m2 / n), STD_FLOOR)
+    std = np.maximum(np.sqrt(m2 / n), std_floor())
     return FeatureStats(np.where(mask, mean, 0.0), np.where(mask, std, 1.0), np.flatnonzero(mask), n)

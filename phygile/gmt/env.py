@@ -3,9 +3,12 @@
 One :meth:`TrackingEnv.step` is one 50 Hz control step (paper, GMT appendix "Simulation Configuration":
 physics dt 0.005 s × decimation 4):
 
-1. actions → PD joint position targets ``q* = q_default + Δq_DR + action_scale · a`` (``Δq_DR`` is the
+1. actions → PD joint position targets ``q* = q_origin + Δq_DR + action_scale · a`` (``Δq_DR`` is the
    per-env joint default offset of the domain randomization; ``action_scale`` a constant 0.25 rad by
-   default, or a per-joint (29,) tensor such as mjlab's ``0.25 · effort_limit / stiffness``);
+   default, or a per-joint (29,) tensor such as mjlab's ``0.25 · effort_limit / stiffness``). The action
+   origin ``q_origin`` is the default pose (``action_origin="default"``, the paper's ``q_default + s·a``)
+   or the reference joint positions of the frame the step is scored on (``"reference"``: a residual
+   around the reference, so the zero action is PD tracking of the motion);
 2. due pushes (DR), one ``MujocoBatchSim.step``;
 3. reference time advances by one control step per env (frame = start frame + steps · dt · fps);
 4. rewards (paper, GMT appendix reward table), terminations and time-outs. Time-outs are the 10 s episode
@@ -37,6 +40,8 @@ from phygile.sim.randomization import DomainRandConfig, DomainRandomizer
 from phygile.sim.state import SimState
 
 Tensor = torch.Tensor
+#: where an action of zero puts the PD targets (see the module docstring, step 1)
+ACTION_ORIGINS = ("default", "reference")
 
 
 class TrackingEnv(VecEnv):
@@ -51,7 +56,10 @@ class TrackingEnv(VecEnv):
     def __init__(self, robot: G1, motion_lib: MotionLibrary, cfg: GMTConfig, num_envs: int,
                  domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
                  sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
-                 nthread: int = 0) -> None:
+                 nthread: int = 0, action_origin: str = "default") -> None:
+        if action_origin not in ACTION_ORIGINS:
+            raise ValueError(f"action_origin: one of {ACTION_ORIGINS}, got {action_origin!r}")
+        self.action_origin = action_origin
         self.robot, self.motion_lib, self.cfg = robot, motion_lib, cfg
         self.num_envs = int(num_envs)
         self.num_actions = NUM_DOF
@@ -137,7 +145,12 @@ class TrackingEnv(VecEnv):
         return self._obs
 
     def targets(self, actions: Tensor) -> Tensor:
-        """(E, 29) PD joint position targets of ``actions``."""
+        """(E, 29) PD joint position targets of ``actions`` (around the action origin)."""
+        if self.action_origin == "reference":
+            steps = (self.episode_length_buf + 1).to(torch.float64) * self._frames_per_step
+            nxt = self.start_frame + torch.round(steps).long()  # the frame this step is scored on
+            origin = self.motion_lib.joint_pos(self.clip, nxt) + self.joint_offset
+            return origin + self.action_scale * actions
         return self.default_targets + self.action_scale * actions
 
     def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict[str, Any]]:

@@ -1,15 +1,17 @@
 """Stage ``eval_tracking``: tracking metrics of GMT policies on held-out clips (paper, GMT evaluation table).
 
-Protocol. Every clip of the split (default ``test``; levels and exclusions as params) is tracked once from
-its first frame (reference state initialization, :class:`~phygile.gmt.motion_lib.SequentialSampler`), one
-env per clip, with the policy's deterministic action (the mean), until the first of: a failure
-termination (pelvis z, anchor gravity, end-effector z; paper, GMT appendix), a diverged simulation, the
-end of the clip or the 10 s episode limit. Domain randomization and observation noise are off by default
+Protocol. Every clip of the split (default ``test``; levels and exclusions as params; captionless clips
+such as the real G1 mocap form the ``unlabeled`` row) is tracked once from its first frame (reference state
+initialization, :class:`~phygile.gmt.motion_lib.SequentialSampler`), one env per clip, with the policy's
+deterministic action (the mean), until the first of: a failure termination (pelvis z, anchor gravity,
+end-effector z; paper, GMT appendix), a diverged simulation, or the **end of the clip** — the 10 s episode
+limit of training does not apply, so every clip runs to its end or its first failure. Domain randomization and observation noise are off by default
 (``domain_rand`` / ``obs_noise`` turn them on: the sim-to-sim stress test).
 
 Per clip: MPJPE (m, global, and root-relative ``mpjpe_local``), MPJAE (rad), MPJVE (rad/s) averaged over
-the steps it ran (:mod:`phygile.gmt.mdp.metrics`), ``success`` (ended without a failure), the tracked
-duration and its fraction of the clip. Aggregates (overall and per difficulty level): means over clips of
+the steps it ran (:mod:`phygile.gmt.mdp.metrics`), ``success`` (the clip was **completed**: tracked to its
+last frame without a failure), the tracked duration (``tracked_s``, the survival) and its fraction of the
+clip (``tracked_fraction`` = tracked steps / clip steps). Aggregates (overall and per difficulty level): means over clips of
 the errors, success rate, and the failure reasons. Every policy gets the same clips and seeds; the
 zero-action policy (PD on the default pose) is the baseline.
 
@@ -44,6 +46,7 @@ from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
 
 Policy = Callable[[TensorDict], torch.Tensor]
+UNLABELED = "unlabeled"  # the level row of clips without a difficulty label (captionless mocap)
 FAILURES: tuple[str, ...] = ("root_z", "anchor_ori", "ee_z", "diverged")
 
 
@@ -54,6 +57,7 @@ class TrackingEvalConfig:
     split: str = "test"
     levels: tuple[int, ...] | None = None  # None: every level
     exclude_levels: tuple[int, ...] = ()
+    unlabeled: bool = True  # also evaluate the split's clips without a label (the "unlabeled" row)
     domain_rand: bool = False
     obs_noise: bool = False
     max_envs: int = bounded(64, ge=1)  # clips evaluated per batch of envs
@@ -126,8 +130,8 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
                     reason[i] = "diverged"
                 elif bool(extras["terminated"][i]):
                     reason[i] = next(n for n in FAILURES[:3] if bool(extras["reasons"][n][i]))
-                else:
-                    reason[i] = "time_out"
+                else:  # the eval env has no time-out: a done without failure is the clip's end
+                    reason[i] = "completed"
             active &= ~ended
             if not bool(active.any()):
                 break
@@ -136,8 +140,8 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
     for i in range(e):
         n = max(int(steps[i]), 1)
         res: dict[str, Any] = {k: float(sums[k][i]) / n for k in TRACKING_ERRORS}
-        res["end"] = reason[i] or "time_out"
-        res["success"] = res["end"] == "time_out"
+        res["end"] = reason[i] or "completed"
+        res["success"] = res["end"] == "completed"
         res["tracked_s"] = int(steps[i]) * env.dt
         res["tracked_fraction"] = min(1.0, int(steps[i]) / max(int(lengths[i]) - 1, 1))
         out.append(res)
@@ -148,7 +152,8 @@ def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Means over clips of the errors, success rate, failure counts."""
     if not rows:
         return {"num_clips": 0}
-    agg: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in (*TRACKING_ERRORS, "tracked_fraction")}
+    keys = (*TRACKING_ERRORS, "tracked_fraction", "tracked_s")
+    agg: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in keys}
     agg["success_rate"] = float(np.mean([r["success"] for r in rows]))
     agg["num_clips"] = len(rows)
     agg["failures"] = {f: sum(r["end"] == f for r in rows) for f in FAILURES}
@@ -171,17 +176,20 @@ def _write_mcap(path: Path, robot: G1, recs: list[_Recording], rows: list[dict[s
 def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
                       policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
                       features_dir: str | Path, rollout_dir: str | Path | None = None,
-                      action_scale: float | list[float] | torch.Tensor = 0.25) -> dict[str, Any]:
+                      action_scale: float | list[float] | torch.Tensor = 0.25,
+                      action_origin: str = "default") -> dict[str, Any]:
     """Tracking metrics of every policy on the split's clips (see the module docstring)."""
     torch.set_num_threads(max(1, cfg.torch_threads))
-    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split)
+    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split,
+                          include_unlabeled=cfg.unlabeled)
     if not ids:
         raise ValueError(f"no clips in split {cfg.split!r} for levels {cfg.levels} ({difficulty_path})")
     clips = read_motions(motions_path, ids)
     level_of = pd.read_parquet(difficulty_path, columns=["clip_id", "level"]).set_index("clip_id")["level"]
-    levels = [int(level_of[c.clip_id]) for c in clips]  # per clip, in clip order
+    levels = [str(int(level_of[c.clip_id])) if c.clip_id in level_of.index else UNLABELED for c in clips]
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
-    eval_gmt = replace(gmt_cfg, obs=replace(gmt_cfg.obs, noise=cfg.obs_noise))
+    no_time_out = replace(gmt_cfg.terminations, episode_length_s=float(lib.durations.max()) + 1.0)
+    eval_gmt = replace(gmt_cfg, obs=replace(gmt_cfg.obs, noise=cfg.obs_noise), terminations=no_time_out)
     dr = replace(dr_cfg, enabled=cfg.domain_rand and dr_cfg.enabled)
     result: dict[str, Any] = {"num_clips": len(clips), "split": cfg.split,
                               "clips": [{"clip_id": c.clip_id, "level": lv} for c, lv in zip(clips, levels, strict=True)]}
@@ -192,7 +200,8 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
         for start in range(0, len(clips), cfg.max_envs):
             order = list(range(start, min(start + cfg.max_envs, len(clips))))
             env = TrackingEnv(robot, lib, eval_gmt, len(order), dr, seed=cfg.seed + start, nthread=cfg.nthread,
-                              sampler=SequentialSampler(lib, order), action_scale=action_scale)
+                              sampler=SequentialSampler(lib, order), action_scale=action_scale,
+                              action_origin=action_origin)
             record = max(0, min(cfg.mcap_clips - start, len(order)))
             batch_rows, batch_recs = _run_batch(env, policy, record)
             rows += batch_rows
@@ -200,8 +209,8 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
             bar.set_postfix(policy=name, success=f"{np.mean([r['success'] for r in rows]):.2f}", refresh=False)
             bar.update(len(order))
         per_level = {}
-        for lv in sorted(set(levels)):
-            per_level[str(lv)] = _aggregate([r for r, c_lv in zip(rows, levels, strict=True) if c_lv == lv])
+        for lv in sorted(set(levels), key=lambda v: (v == UNLABELED, int(v) if v.isdigit() else 0)):
+            per_level[lv] = _aggregate([r for r, c_lv in zip(rows, levels, strict=True) if c_lv == lv])
         result[name] = {"overall": _aggregate(rows), "per_level": per_level,
                         "per_clip": {c.clip_id: r for r, c in zip(rows, clips, strict=True)}}
         if rollout_dir is not None and recs:
@@ -212,15 +221,16 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
 
 
 def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
-    """Overall and per-level table: success %, tracked % of the clip before the episode ended, MPJPE / root-relative
-    MPJPE (mm), MPJAE (rad), MPJVE (rad/s); the errors are means over the steps each clip was tracked."""
-    head = ("| Policy | Level | Clips | Succ. (%) ↑ | Tracked (%) ↑ | MPJPE (mm) ↓ | MPJPE-local (mm) ↓ | MPJAE (rad) ↓ "
-            "| MPJVE (rad/s) ↓ |")
-    lines = [head, "|" + "---|" * 9]
+    """Overall and per-level table: completed % (clips tracked to their end), tracked % of the clip and survival
+    (s) before the first failure, MPJPE / root-relative MPJPE (mm), MPJAE (rad), MPJVE (rad/s); the errors are
+    means over the steps each clip was tracked."""
+    head = ("| Policy | Level | Clips | Completed (%) ↑ | Tracked (%) ↑ | Survival (s) ↑ | MPJPE (mm) ↓ "
+            "| MPJPE-local (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ |")
+    lines = [head, "|" + "---|" * 10]
 
     def row(label: str, level: str, a: dict[str, Any]) -> str:
         return (f"| {label} | {level} | {a['num_clips']} | {100 * a['success_rate']:.1f} | "
-                f"{100 * a['tracked_fraction']:.1f} | {1000 * a['mpjpe']:.1f} | "
+                f"{100 * a['tracked_fraction']:.1f} | {a['tracked_s']:.2f} | {1000 * a['mpjpe']:.1f} | "
                 f"{1000 * a['mpjpe_local']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} |")
 
     for key, label in labels.items():
@@ -247,7 +257,8 @@ def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Do
     actor, meta = load_policy(policy_path)
     policies: dict[str, Policy] = {"trained": lambda obs: actor(obs), "zero_action": zero_action_policy}
     result = evaluate_tracking(cfg, gmt_cfg, dr_cfg, robot, policies, motions_path, difficulty_path, features_dir,
-                               rollout_dir=rollout_dir, action_scale=meta["action_scale"])
+                               rollout_dir=rollout_dir, action_scale=meta["action_scale"],
+                               action_origin=meta.get("action_origin", "default"))
     per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
     table = f"# Motion tracking ({cfg.split} split)\n\n" + markdown_table(result, POLICY_LABELS)
     return result, per_clip, table

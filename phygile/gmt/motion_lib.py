@@ -127,6 +127,12 @@ class MotionLibrary:
         g = self.offsets[clip_idx] + f
         return RefState(**{k: v[g] for k, v in self._data.items()})
 
+    def joint_pos(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+        """(..., 29) reference joint positions only (the residual action origin), frames clamped like :meth:`frames`."""
+        clip_idx, frame = clip_idx.to(self.device).long(), frame.to(self.device).long()
+        f = torch.minimum(frame.clamp_min(0), self.lengths[clip_idx] - 1)
+        return self._data["joint_pos"][self.offsets[clip_idx] + f]
+
     def command_frames(self, clip_idx: torch.Tensor, frame: torch.Tensor, offsets: Sequence[int]) -> RefState:
         """(E, K, ...) reference at ``frame + offsets`` (e.g. :attr:`ObsConfig.command_offsets`)."""
         off = torch.as_tensor(list(offsets), dtype=torch.long, device=self.device)

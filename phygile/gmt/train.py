@@ -50,7 +50,7 @@ from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
-from phygile.gmt.env import TrackingEnv
+from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary
 from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
@@ -77,6 +77,7 @@ class GMTTrainConfig:
     levels: tuple[int, ...] = (1, 2)
     exclude_levels: tuple[int, ...] = (11, 12)
     split: str | None = "train"  # clips of this feature split only (None: every split)
+    include_unlabeled: bool = False  # also train on captionless clips (real mocap; paper, Stage II)
     max_clips: int | None = bounded(None, ge=1)  # first N matching clips (None: all)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
@@ -102,6 +103,7 @@ class GMTTrainConfig:
     activation: str = "elu"
     # env / evaluation
     action_scale: float | str = 0.25  # rad per unit action, or "effort": 0.25 · effort / kp per joint (mjlab)
+    action_origin: str = bounded("default", choices=ACTION_ORIGINS)  # q_default + s·a, or q_ref + s·a
     eval_steps: int = bounded(250, ge=0)
     eval_envs: int | None = bounded(None, ge=1)  # None: num_envs
     nthread: int = bounded(0, ge=0)  # MuJoCo batch threads (0: all CPUs)
@@ -295,17 +297,26 @@ def latest_checkpoint(out_dir: str | Path) -> tuple[Path, int] | None:
 
 
 def select_clip_ids(difficulty_path: str | Path, levels: tuple[int, ...] | None, exclude_levels: tuple[int, ...],
-                    features_dir: str | Path | None = None, split: str | None = None) -> list[str]:
+                    features_dir: str | Path | None = None, split: str | None = None,
+                    include_unlabeled: bool = False) -> list[str]:
     """Clip ids of the chosen difficulty levels (``difficulty.parquet``; ``levels=None``: all), minus excluded
-    clips/levels, restricted to one feature ``split`` (``features_dir/clips.parquet``) when both are given."""
+    clips/levels, restricted to one feature ``split`` (``features_dir/clips.parquet``) when both are given.
+
+    ``include_unlabeled`` adds the clips of ``features_dir`` that have no label at all (captionless mocap such
+    as the real G1 clips: the paper's Stage II trains on unlabeled motion); it needs ``features_dir``."""
     d = pd.read_parquet(difficulty_path, columns=["clip_id", "level", "excluded"])
     keep = ~d["level"].isin(exclude_levels) & ~d["excluded"].astype(bool)
     if levels is not None:
         keep &= d["level"].isin(levels)
     ids = set(d.loc[keep, "clip_id"].astype(str))
-    if features_dir is not None and split is not None:
+    if features_dir is not None:
         clips = pd.read_parquet(Path(features_dir) / "clips.parquet", columns=["clip_id", "split"])
-        ids &= set(clips.loc[clips["split"] == split, "clip_id"].astype(str))
+        if include_unlabeled:
+            ids |= set(clips["clip_id"].astype(str)) - set(d["clip_id"].astype(str))
+        if split is not None:
+            ids &= set(clips.loc[clips["split"] == split, "clip_id"].astype(str))
+    elif include_unlabeled:
+        raise ValueError("select_clip_ids: include_unlabeled needs features_dir (the list of every clip)")
     return sorted(ids)
 
 
@@ -439,7 +450,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split)
+    ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split,
+                          cfg.include_unlabeled)
     if cfg.max_clips is not None:
         ids = ids[: cfg.max_clips]
     clips = read_motions(motions_path, ids)
@@ -450,7 +462,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
 
     def make_env(num_envs: int, seed: int) -> TrackingEnv:
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device,
-                           action_scale=action_scale, nthread=cfg.nthread)
+                           action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin)
 
     torch.manual_seed(cfg.seed)
     env = make_env(cfg.num_envs, cfg.seed)
@@ -494,7 +506,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     actor = runner.alg.get_policy()
     trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
     save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
-                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg)})
+                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": cfg.action_origin})
     history = MetricsWriter.history
     steps_run = todo * cfg.num_envs * cfg.num_steps_per_env
     metrics: dict[str, Any] = {
