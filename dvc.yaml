@@ -30,6 +30,7 @@ stages:
     deps:
       - stages/ingest.py
       - data/raw/synth
+      - data/raw/g1-moves
       - phygile/__init__.py
       - phygile/core/__init__.py
       - phygile/core/io.py

@@ -22,6 +22,9 @@ ingest:
       format: mjlab_csv
       fps: 50
       captions: data/raw/synth/texts
+    - path: data/raw/g1-moves/motions/*.csv   # 30 real retargeted G1 clips, CC-BY-4.0 (see its README)
+      format: mjlab_csv                          # no captions: unlabeled, for the tracker only
+      fps: 60
   quat_norm_tol: 0.05        # |‖q‖ − 1| beyond this rejects the clip, below it renormalizes
   joint_limit_margin: 0.05   # rad beyond the limit tolerated (and clamped)
   joint_limit_policy: clamp  # beyond the margin: clamp (and warn) or reject

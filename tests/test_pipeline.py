@@ -6,6 +6,7 @@ Also the features inverse on real-format clips (written as mjlab CSV, read back 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,8 @@ from phygile.features.dataset import load_clips, load_split
 from phygile.features.inverse import features_to_motion
 from phygile.features.stats import FeatureStats
 
+REAL = Path(__file__).resolve().parent.parent / "data" / "raw" / "g1-moves" / "motions"
+
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
@@ -26,7 +29,8 @@ def run_dir(tmp_path_factory):
     params = load_params("params.yaml")
     params["synthesize"].update(num_clips=10, min_seconds=2.0, max_seconds=3.0, seed=7)
     params["ingest"]["sources"] = [{"path": str(d / "synth/motions/*.csv"), "format": "mjlab_csv", "fps": 50,
-                                    "captions": str(d / "synth/texts")}]
+                                    "captions": str(d / "synth/texts")},
+                                   {"path": str(REAL / "M_ShortMove1[24].csv"), "format": "mjlab_csv", "fps": 60}]
     params["label"]["human_eval"] = {}
     (d / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(d / "params.yaml")]
@@ -43,7 +47,7 @@ def run_dir(tmp_path_factory):
 
 def test_stage_outputs(run_dir):
     report = json.loads((run_dir / "report.json").read_text())
-    assert report["accepted_files"] == 10 and report["rejected"] == []
+    assert report["accepted_files"] == 12 and report["rejected"] == []  # 10 procedural + 2 real, unlabeled
     clips = load_clips(run_dir / "features")
     assert len(clips) == report["clips"]
     x, index = load_split(run_dir / "features", "train")
@@ -53,6 +57,7 @@ def test_stage_outputs(run_dir):
     assert np.abs(z[:, :7].mean(0)).max() < 1e-3  # train-split stats: z-scored blocks are centred
     lab = json.loads((run_dir / "label.json").read_text())
     assert lab["library"]["n"] == 10 and lab["library"]["exact"] >= 0.8
+    assert lab["unlabeled"] == 2 and lab["clips"] == report["clips"] - 2  # real mocap: no caption, no label
     synth = json.loads((run_dir / "synth.json").read_text())
     assert synth["penetration_mm"] < 1.0 and synth["skating_ratio"] < 0.05
 
@@ -187,7 +192,7 @@ def test_gmt_stages_through_the_cli(run_dir, tmp_path):
     params = yaml.safe_load((run_dir / "params.yaml").read_text())
     params["train_gmt"].update(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
                                num_mini_batches=2, actor_hidden_dims=[32], critic_hidden_dims=[32], eval_steps=10,
-                               nthread=1, levels=list(range(1, 11)))
+                               nthread=1, levels=list(range(1, 11)), include_unlabeled=True)
     params["eval_tracking"].update(mcap_clips=1, nthread=1, split="train", levels=[1, 2])
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(tmp_path / "params.yaml")]

@@ -11,11 +11,11 @@ import pyarrow.parquet as pq
 from phygile.asfo.oversampling import asfo, oversampled_frequencies
 from phygile.core.io import atomic_path, write_json, write_text
 from phygile.data.motion import read_captions_only
-from phygile.label.backends import make_backend
+from phygile.label.backends import captioned, make_backend
 
 
 def run_tags(p: dict[str, Any], motions: Path, out: Path, stats_path: Path, plot_path: Path) -> dict[str, Any]:
-    items = read_captions_only(motions)
+    items = captioned(read_captions_only(motions))  # captionless clips have no tags and no ASFO weight
     tags = dict(zip([cid for cid, _ in items], make_backend(p).tags_many(items), strict=True))
     res = asfo(tags, rho_max=int(p.get("rho_max", 5)), alpha=float(p.get("alpha", 0.25)))
     ids = list(tags)

@@ -22,6 +22,12 @@ from phygile.label.taxonomy import LABEL_SCHEMA, SUBDIMENSIONS, DifficultyLabel
 
 Item = tuple[str, Sequence[Caption | str]]
 
+
+def captioned(items: Sequence[Item]) -> list[Item]:
+    """The items that have a caption. A captionless clip (real mocap) gets no label and no tags at all —
+    never a silent level-1 fallback; the tracker can still use it as *unlabeled* motion."""
+    return [(cid, caps) for cid, caps in items if any(str(getattr(c, "text", c)).strip() for c in caps)]
+
 TAGS_SCHEMA: dict[str, Any] = {
     "type": "object",
     "required": ["tags"],

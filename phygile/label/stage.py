@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 
 from phygile.core.io import atomic_path
 from phygile.data.motion import read_captions_only
-from phygile.label.backends import Item, Labeler, LLMBackend, make_backend
+from phygile.label.backends import Item, Labeler, LLMBackend, captioned, make_backend
 from phygile.label.taxonomy import GROUPS, SUBDIMENSIONS, DifficultyLabel, group_of
 
 
@@ -68,15 +68,17 @@ def _label_checked(backend: Labeler, items: Sequence[Item], what: str) -> list[D
 
 
 def run_label(p: dict[str, Any], motions: Path, manifest: Path | None, out: Path) -> dict[str, Any]:
-    """Label every clip, write ``out``; return the metrics (library accuracy vs the synth manifest, human sets).
+    """Label every captioned clip (:func:`captioned`), write ``out``; return the metrics (library accuracy vs the synth manifest, human sets).
 
     With the LLM backend, raises ``LLMFallbackError`` before writing ``out`` when more than
     ``llm.max_fallback_fraction`` of the clips (or of a human-caption set) fell back to the offline labeler.
     """
     backend = make_backend(p)
     excluded = set(p.get("exclude_levels", [11, 12]))
-    labels = _label_checked(backend, read_captions_only(motions), "label")
-    metrics: dict[str, Any] = {"backend": backend.name, "clips": len(labels),
+    every = read_captions_only(motions)
+    items = captioned(every)
+    labels = _label_checked(backend, items, "label")
+    metrics: dict[str, Any] = {"backend": backend.name, "clips": len(labels), "unlabeled": len(every) - len(items),
                                "excluded": sum(lab.level in excluded for lab in labels),
                                "fallbacks": sum(lab.fallback_reason is not None for lab in labels),
                                "level_counts": {str(k): sum(lab.level == k for lab in labels) for k in range(1, 13)}}
