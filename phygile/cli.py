@@ -2,6 +2,7 @@
 
     phygile generate "a person waves the left hand" --out wave.csv --render wave.gif
     phygile eval-tracking --policy models/gmt/policy.pt --out eval/       # tracking table + MCAP rollouts
+    phygile eval-tracking --motions my_clips/*.csv --fps 60 --out eval/   # any motion files (one "unlabeled" row)
     phygile export-onnx --policy models/gmt/policy.pt --out policy.onnx
     phygile check-params params.paper.yaml                              # every section, dotted-key errors
 
@@ -64,9 +65,26 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _external_clips(params: dict, paths: list[str], fps: float | None, robot) -> list:
+    """Motion files of any ingest format (mjlab CSV, npz, GMR pkl), validated and resampled like ``ingest``;
+    every rejected file is printed with its reason (nothing is dropped silently)."""
+    from phygile.data.ingest import IngestConfig, IngestError, ingest
+
+    p = dict(section(params, "ingest"))
+    p["sources"] = [{"path": path, "format": "auto", **({"fps": fps} if fps else {})} for path in paths]
+    cfg = IngestConfig.from_params(p, fps=section(params, "features")["fps"])
+    try:
+        res = ingest(cfg, robot)
+    except IngestError as e:
+        raise SystemExit(f"eval-tracking: {e}") from None
+    for rej in res.report["rejected"]:
+        print(f"eval-tracking: rejected {rej['file']}: {rej['where']}: {rej['reason']}", file=sys.stderr)
+    return res.clips
+
+
 def cmd_eval_tracking(args: argparse.Namespace) -> int:
     from phygile.gmt.config import GMTConfig
-    from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file
+    from phygile.gmt.evaluate import UNLABELED, TrackingEvalConfig, evaluate_policy_file, load_eval_clips
     from phygile.sim.randomization import DomainRandConfig
 
     params = load_params(args.params)
@@ -75,14 +93,21 @@ def cmd_eval_tracking(args: argparse.Namespace) -> int:
         cfg.split = args.split
     gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
     dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
+    robot = _robot(params)
+    pipeline = len(args.motions) == 1 and args.motions[0].endswith(".parquet")
+    if pipeline:
+        clips, levels = load_eval_clips(cfg, args.motions[0], args.difficulty, args.features)
+    else:  # external files: one "unlabeled" row, every clip from its first frame to its end
+        clips = _external_clips(params, args.motions, args.fps, robot)
+        levels, cfg.split = [UNLABELED] * len(clips), "external"
     out = Path(args.out)
-    result, per_clip, table = evaluate_policy_file(cfg, gmt_cfg, dr_cfg, _robot(params), args.policy, args.motions,
-                                                   args.difficulty, args.features, rollout_dir=out / "rollouts")
+    result, per_clip, table = evaluate_policy_file(cfg, gmt_cfg, dr_cfg, robot, args.policy, clips, levels,
+                                                   rollout_dir=out / "rollouts")
     write_json(out / "tracking.json", result)
     write_json(out / "tracking_clips.json", per_clip)
     write_text(out / "tracking.md", table)
     print(table)
-    print(f"eval-tracking: -> {out}/tracking.{{json,md}}, tracking_clips.json, rollouts/")
+    print(f"eval-tracking: {len(clips)} clips -> {out}/tracking.{{json,md}}, tracking_clips.json, rollouts/")
     return 0
 
 
@@ -172,7 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("eval-tracking", help="tracking table (MPJPE / MPJAE / MPJVE / success) + MCAP rollouts")
     s.add_argument("--policy", default="models/gmt/policy.pt")
-    s.add_argument("--motions", default="data/processed/motions.parquet")
+    s.add_argument("--motions", nargs="+", default=["data/processed/motions.parquet"],
+                   help="the pipeline's motions.parquet (then --difficulty/--features/--split apply), or motion "
+                        "files / globs of any ingest format (mjlab CSV, npz, GMR pkl)")
+    s.add_argument("--fps", type=float, default=None, help="frame rate of CSV motion files (npz/pkl carry theirs)")
     s.add_argument("--difficulty", default="data/processed/difficulty.parquet")
     s.add_argument("--features", default="data/processed/features")
     s.add_argument("--split", default=None, help="feature split (default: params eval_tracking.split)")

@@ -12,7 +12,7 @@ import sys
 from phygile.core.io import write_json, write_text
 from phygile.core.params import load_params, section
 from phygile.gmt.config import GMTConfig
-from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file
+from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
 from phygile.robot import G1, G1Config
 from phygile.sim.randomization import DomainRandConfig
 
@@ -34,8 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
     dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
     robot = G1(G1Config.from_params(params.get("robot")))
-    result, per_clip, table = evaluate_policy_file(cfg, gmt_cfg, dr_cfg, robot, a.policy, a.motions, a.difficulty,
-                                                   a.features, rollout_dir=a.rollouts)
+    clips, levels = load_eval_clips(cfg, a.motions, a.difficulty, a.features)
+    result, per_clip, table = evaluate_policy_file(cfg, gmt_cfg, dr_cfg, robot, a.policy, clips, levels,
+                                                   rollout_dir=a.rollouts)
     write_json(a.clips, per_clip)
     write_json(a.metrics, result)
     write_text(a.table, table)

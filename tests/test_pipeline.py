@@ -224,3 +224,12 @@ def test_gmt_stages_through_the_cli(run_dir, tmp_path):
     assert (cli / "rollouts" / "trained.mcap").is_file() and (cli / "tracking.md").is_file()
     assert main(["export-onnx", "--policy", str(gmt / "policy.pt"), "--out", str(cli / "p.onnx")]) == 0
     assert (cli / "p.onnx").read_bytes() == (gmt / "policy.onnx").read_bytes()
+    # any motion files: validated and resampled like ingest, one "unlabeled" row, a bad file reported, not fatal
+    bad = tmp_path / "broken.csv"
+    bad.write_text("1,2,3\n")
+    ext = tmp_path / "ext"
+    assert main([*p, "eval-tracking", "--policy", str(gmt / "policy.pt"), "--motions", str(REAL / "M_ShortMove16.csv"),
+                 str(bad), "--fps", "60", "--out", str(ext)]) == 0
+    res = json.loads((ext / "tracking.json").read_text())
+    assert res["num_clips"] == 1 and res["split"] == "external" and set(res["trained"]["per_level"]) == {"unlabeled"}
+    assert "| GMT (PPO, MLP) | unlabeled | 1 |" in (ext / "tracking.md").read_text()

@@ -35,7 +35,7 @@ from tensordict import TensorDict
 
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
-from phygile.data.motion import read_motions
+from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mcap_log import RolloutWriter
@@ -173,13 +173,9 @@ def _write_mcap(path: Path, robot: G1, recs: list[_Recording], rows: list[dict[s
             t0 += 1.0
 
 
-def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
-                      policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
-                      features_dir: str | Path, rollout_dir: str | Path | None = None,
-                      action_scale: float | list[float] | torch.Tensor = 0.25,
-                      action_origin: str = "default") -> dict[str, Any]:
-    """Tracking metrics of every policy on the split's clips (see the module docstring)."""
-    torch.set_num_threads(max(1, cfg.torch_threads))
+def load_eval_clips(cfg: TrackingEvalConfig, motions_path: str | Path, difficulty_path: str | Path,
+                    features_dir: str | Path) -> tuple[list[MotionClip], list[str]]:
+    """The clips of ``cfg.split`` (levels, exclusions, unlabeled as configured) and each one's level row."""
     ids = select_clip_ids(difficulty_path, cfg.levels, cfg.exclude_levels, features_dir, cfg.split,
                           include_unlabeled=cfg.unlabeled)
     if not ids:
@@ -187,6 +183,26 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
     clips = read_motions(motions_path, ids)
     level_of = pd.read_parquet(difficulty_path, columns=["clip_id", "level"]).set_index("clip_id")["level"]
     levels = [str(int(level_of[c.clip_id])) if c.clip_id in level_of.index else UNLABELED for c in clips]
+    return clips, levels
+
+
+def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
+                      policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
+                      features_dir: str | Path, rollout_dir: str | Path | None = None,
+                      action_scale: float | list[float] | torch.Tensor = 0.25,
+                      action_origin: str = "default") -> dict[str, Any]:
+    """Tracking metrics of every policy on the split's clips (see the module docstring)."""
+    clips, levels = load_eval_clips(cfg, motions_path, difficulty_path, features_dir)
+    return track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir, action_scale,
+                       action_origin)
+
+
+def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
+                policies: dict[str, Policy], clips: list[MotionClip], levels: list[str],
+                rollout_dir: str | Path | None = None, action_scale: float | list[float] | torch.Tensor = 0.25,
+                action_origin: str = "default") -> dict[str, Any]:
+    """Tracking metrics of every policy on ``clips`` (any source), aggregated overall and per ``levels`` row."""
+    torch.set_num_threads(max(1, cfg.torch_threads))
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
     no_time_out = replace(gmt_cfg.terminations, episode_length_s=float(lib.durations.max()) + 1.0)
     eval_gmt = replace(gmt_cfg, obs=replace(gmt_cfg.obs, noise=cfg.obs_noise), terminations=no_time_out)
@@ -247,18 +263,16 @@ POLICY_LABELS = {"trained": "GMT (PPO, MLP)", "zero_action": "Zero action"}
 
 
 def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
-                         policy_path: str | Path, motions_path: str | Path, difficulty_path: str | Path,
-                         features_dir: str | Path, rollout_dir: str | Path | None = None
-                         ) -> tuple[dict[str, Any], dict[str, Any], str]:
-    """A ``policy.pt`` (:func:`~phygile.gmt.policy.load_policy`) against the zero-action baseline:
+                         policy_path: str | Path, clips: list[MotionClip], levels: list[str],
+                         rollout_dir: str | Path | None = None) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """A ``policy.pt`` (:func:`~phygile.gmt.policy.load_policy`) against the zero-action baseline on ``clips``:
     (metrics without the per-clip rows, per-clip rows with the clip list, markdown table)."""
     from phygile.gmt.policy import load_policy
 
     actor, meta = load_policy(policy_path)
     policies: dict[str, Policy] = {"trained": lambda obs: actor(obs), "zero_action": zero_action_policy}
-    result = evaluate_tracking(cfg, gmt_cfg, dr_cfg, robot, policies, motions_path, difficulty_path, features_dir,
-                               rollout_dir=rollout_dir, action_scale=meta["action_scale"],
-                               action_origin=meta.get("action_origin", "default"))
+    result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir,
+                         action_scale=meta["action_scale"], action_origin=meta.get("action_origin", "default"))
     per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
-    table = f"# Motion tracking ({cfg.split} split)\n\n" + markdown_table(result, POLICY_LABELS)
+    table = f"# Motion tracking ({result['split']} split)\n\n" + markdown_table(result, POLICY_LABELS)
     return result, per_clip, table
