@@ -7,18 +7,24 @@ Formats (see README "Bring your own data"):
   no fps: it comes from the source entry in params (30 for LAFAN1, often 50/60 elsewhere).
 * ``mjlab_npz`` — mjlab motion ``.npz``: ``fps``, ``joint_pos`` (T,29), ``body_pos_w`` (T,nb,3),
   ``body_quat_w`` (T,nb,4) wxyz, optional ``body_names``; the root is the pelvis body (index 0, or
-  the index of "pelvis" in ``body_names``).
+  the index of "pelvis" in ``body_names``). The file must be a zip archive (checked before numpy
+  sees it, and never unpickled).
 * ``gmr_pkl`` — GMR retargeting pickle: a dict with ``fps``, ``root_pos`` (T,3), ``root_rot``
   (T,4) **xyzw**, ``dof_pos`` (T,29). Pickle runs code, so it is read only through
   :class:`SafeUnpickler`, which admits numpy arrays/dtypes/scalars and plain containers and
   rejects every other global *before* anything is called.
+
+In npz and pkl files a stored ``fps`` must be one positive finite number even where the source's
+``fps`` in params overrides it (a stored 0, negative or NaN rate means a broken export).
 """
 
 from __future__ import annotations
 
 import io
+import math
 import os
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -118,23 +124,45 @@ def _require(d: Any, key: str, path: Path, ndim: int | None = None) -> np.ndarra
         raise FormatError(path, f"key '{key}'", "missing")
     try:
         v = np.asarray(d[key])
-    except ValueError as e:  # object arrays refused with allow_pickle=False
-        raise FormatError(path, f"key '{key}'", f"unreadable: {e}") from None
+    except Exception as e:  # object arrays refused with allow_pickle=False; a corrupt zip member
+        raise FormatError(path, f"key '{key}'", f"unreadable: {type(e).__name__}: {e}") from None
     if ndim is not None and v.ndim != ndim:
         raise FormatError(path, f"key '{key}'", f"expected {ndim}-D array, got shape {v.shape}")
     return v
 
 
 def _fps_of(d: Any, path: Path, override: float | None) -> float:
-    if override is not None:
-        return float(override)
+    """The source's ``fps`` if given, else the file's; a stored ``fps`` is checked either way."""
+    if override is None:
+        return _stored_fps(d, path)
+    if "fps" in d:
+        _stored_fps(d, path)  # a broken stored rate rejects the file even where params override it
+    return float(override)
+
+
+def _stored_fps(d: Any, path: Path) -> float:
     v = np.asarray(_require(d, "fps", path)).reshape(-1)
-    if v.size != 1 or not np.isfinite(v[0]) or v[0] <= 0:
+    try:
+        rate = float(v[0]) if v.size == 1 else math.nan
+    except (TypeError, ValueError):
+        rate = math.nan
+    if not (math.isfinite(rate) and rate > 0):
         raise FormatError(path, "key 'fps'", f"expected one positive number, got {v.tolist()}")
-    return float(v[0])
+    return rate
+
+
+def _check_zip(path: Path) -> None:
+    """An .npz is a zip archive: anything else is refused before numpy (which would try pickle) opens it."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        raise FormatError(path, "", "not a valid npz/zip file (empty file)")
+    if not (head.startswith(b"PK") and zipfile.is_zipfile(path)):
+        raise FormatError(path, "", f"not a valid npz/zip file (starts with {head!r}, a zip starts with b'PK')")
 
 
 def read_mjlab_npz(path: Path, clip_id: str, fps: float | None = None) -> MotionClip:
+    _check_zip(path)
     try:
         npz = np.load(path, allow_pickle=False)
     except Exception as e:  # zipfile.BadZipFile, ValueError, OSError

@@ -1,16 +1,29 @@
 """Ingest: real-format motion files (+ captions) → validated, resampled ``motions.parquet`` + a report.
 
-Per clip, in order (issue #2): read (format per source or by extension) → finite check → quaternion
-norm check (renormalize within tolerance, else reject) → joint limits (+ margin: clamp or reject) →
-root height sanity → resample to the target fps (lerp positions/joints, slerp the root quaternion)
-→ minimum length → captions attached; spans other than the whole clip become sub-clips
-``<clip_id>#<k>``. Every reject names the file and the frame/line/key; good clips still land.
+Per clip, in order (issues #2, #14): read (format per source or by extension) → not empty → finite
+check → root |x|, |y| bound → quaternion norm check (renormalize within tolerance, else reject) →
+joint limits (within ``joint_limit_margin``: clamped silently; up to ``joint_limit_clamp_max`` past
+the limit: clamp and warn, or reject, per ``joint_limit_policy``; further: reject under both
+policies) → root height sanity → root and joint speed bounds between consecutive source frames →
+resample to the target fps (lerp positions/joints, slerp the root quaternion) → minimum length →
+captions attached (a span must end within the clip); spans other than the whole clip become
+sub-clips ``<clip_id>#<k>``. Every reject names the file and the frame/line/key; good clips still land.
+
+Sources are expanded without following directory links into loops: a ``**`` glob visits each real
+directory once. Entries that are not regular files (FIFOs, sockets, devices, broken or looping links,
+unreadable or already-visited directories, subdirectories of a directory source) are listed under
+``rejected`` with the reason; hidden names (``.*``) are ignored, as ``glob`` does.
 """
 
 from __future__ import annotations
 
-import glob
+import errno
+import fnmatch
+import math
 import os
+import re
+import stat
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +31,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from phygile.core.params import check_keys
+from phygile.core.params import ParamsError, bounded
+from phygile.core.params import validate as validate_params
 from phygile.core.rotations import quat_slerp
 from phygile.data.captions import CaptionIndex, read_captions
 from phygile.data.errors import FormatError
@@ -46,7 +60,11 @@ class Source:
         fmt = p.get("format", "auto")
         if fmt != "auto" and fmt not in FORMATS:
             raise KeyError(f"ingest.sources entry {p}: format must be auto or one of {FORMATS}")
-        return cls(str(p["path"]), fmt, p.get("fps"), p.get("captions"))
+        fps = p.get("fps")
+        if fps is not None and not (isinstance(fps, int | float) and not isinstance(fps, bool)
+                                    and math.isfinite(fps) and fps > 0):
+            raise ParamsError(f"params ingest.sources entry {p}: fps must be a positive number, got {fps!r}")
+        return cls(str(p["path"]), fmt, fps, p.get("captions"))
 
 
 @dataclass
@@ -58,17 +76,29 @@ class IngestConfig:
     joint_limit_policy: str = "clamp"  # or "reject"
     min_seconds: float = 1.0
     root_height_range: tuple[float, float] = (0.05, 2.5)
+    #: rad past a joint limit that ``clamp`` still absorbs; further rejects the clip under both policies
+    joint_limit_clamp_max: float = bounded(0.5, ge=0.0)
+    #: m, bound on the root's |x| and |y| (a corrupt coordinate, or centimetres / millimetres)
+    max_root_xy: float = bounded(1000.0, gt=0.0)
+    #: m/s, root speed between two consecutive source frames (a teleport, or a wrong source fps)
+    max_root_speed: float = bounded(20.0, gt=0.0)
+    #: rad/s, any joint's speed between two consecutive source frames
+    max_joint_speed: float = bounded(200.0, gt=0.0)
 
     @classmethod
     def from_params(cls, p: dict[str, Any], fps: float) -> IngestConfig:
         p = dict(p)
         sources = [Source.from_params(s) for s in p.pop("sources", [])]
-        check_keys(cls, p, "ingest")
+        validate_params(cls, p, "ingest")
         if p.get("joint_limit_policy", "clamp") not in ("clamp", "reject"):
             raise KeyError("params ingest.joint_limit_policy must be 'clamp' or 'reject'")
         if "root_height_range" in p:
             p["root_height_range"] = tuple(p["root_height_range"])
-        return cls(sources=sources, fps=float(fps), **p)
+        cfg = cls(sources=sources, fps=float(fps), **p)
+        if cfg.joint_limit_clamp_max < cfg.joint_limit_margin:
+            raise ParamsError(f"params ingest.joint_limit_clamp_max: must be >= joint_limit_margin "
+                              f"({cfg.joint_limit_margin}), got {cfg.joint_limit_clamp_max}")
+        return cfg
 
 
 @dataclass
@@ -81,18 +111,54 @@ class IngestResult:
 def validate(clip: MotionClip, robot: G1, cfg: IngestConfig, warnings: list[dict[str, str]]) -> MotionClip:
     """Check and repair one clip in place of its source rate; raises FormatError naming the frame."""
     src = clip.source or clip.clip_id
+    if clip.num_frames == 0:
+        raise FormatError(src, "", "empty: 0 frames")
+    _check_finite(clip, src)
+    _check_root_xy(clip, src, cfg.max_root_xy)
+    quat = _unit_quats(clip, src, cfg.quat_norm_tol)
+    dof = _limit_joints(clip, robot, cfg, src, warnings)
+    _check_root_height(clip, src, cfg.root_height_range)
+    _check_speeds(clip, src, cfg.max_root_speed, cfg.max_joint_speed)
+    return MotionClip(clip.clip_id, clip.fps, clip.root_pos, quat, dof, clip.source, clip.captions)
+
+
+def _check_finite(clip: MotionClip, src: str) -> None:
     for name, a in (("root_pos", clip.root_pos), ("root_quat", clip.root_quat), ("dof_pos", clip.dof_pos)):
         bad = ~np.isfinite(a)
         if bad.any():
             f, c = np.argwhere(bad)[0]
             raise FormatError(src, f"frame {f}", f"non-finite {name}[{c}] = {a[f, c]}")
-    norm = np.linalg.norm(clip.root_quat, axis=1)
-    off = np.abs(norm - 1.0) > cfg.quat_norm_tol
+
+
+def _check_root_xy(clip: MotionClip, src: str, bound: float) -> None:
+    far = np.abs(clip.root_pos[:, :2]) > bound
+    if far.any():
+        f, c = np.argwhere(far)[0]
+        raise FormatError(src, f"frame {f}", f"root position {'xy'[c]} = {clip.root_pos[f, c]:.6g} m beyond "
+                          f"±{bound:g} m (max_root_xy; a corrupt value, or not metres?)")
+
+
+def _unit_quats(clip: MotionClip, src: str, tol: float) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.linalg.norm(clip.root_quat, axis=1)
+    off = ~(np.abs(norm - 1.0) <= tol)
     if off.any():
         f = int(np.argmax(off))
-        raise FormatError(src, f"frame {f}", f"root quaternion norm {norm[f]:.4f} outside 1 ± {cfg.quat_norm_tol}")
-    quat = clip.root_quat / norm[:, None]
+        raise FormatError(src, f"frame {f}", f"root quaternion norm {norm[f]:.4f} outside 1 ± {tol}")
+    return clip.root_quat / norm[:, None]
+
+
+def _limit_joints(clip: MotionClip, robot: G1, cfg: IngestConfig, src: str,
+                  warnings: list[dict[str, str]]) -> np.ndarray:
+    """Joint angles clipped to the limits; beyond the margin: warn or reject; beyond the clamp bound: reject."""
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    excess = np.maximum(lo - clip.dof_pos, clip.dof_pos - hi)  # rad past the nearer limit (< 0 inside)
+    far = excess > cfg.joint_limit_clamp_max
+    if far.any():
+        f, j = np.argwhere(far)[0]
+        raise FormatError(src, f"frame {f}", f"{JOINT_NAMES[j]} = {clip.dof_pos[f, j]:.6g} rad is {excess[f, j]:.4g} "
+                          f"rad outside [{lo[j]:.4f}, {hi[j]:.4f}] (more than joint_limit_clamp_max "
+                          f"{cfg.joint_limit_clamp_max} rad: not clamped)")
     m = cfg.joint_limit_margin
     beyond = (clip.dof_pos < lo - m) | (clip.dof_pos > hi + m)
     if beyond.any():
@@ -102,14 +168,60 @@ def validate(clip: MotionClip, robot: G1, cfg: IngestConfig, warnings: list[dict
         if cfg.joint_limit_policy == "reject":
             raise FormatError(src, f"frame {f}", msg)
         warnings.append({"file": src, "where": f"frame {f}", "reason": "clamped: " + msg})
-    dof = np.clip(clip.dof_pos, lo, hi)
+    return np.clip(clip.dof_pos, lo, hi)
+
+
+def _check_root_height(clip: MotionClip, src: str, height_range: tuple[float, float]) -> None:
     z = clip.root_pos[:, 2]
-    zlo, zhi = cfg.root_height_range
+    zlo, zhi = height_range
     bad_z = (z < zlo) | (z > zhi)
     if bad_z.any():
         f = int(np.argmax(bad_z))
         raise FormatError(src, f"frame {f}", f"root height {z[f]:.3f} m outside [{zlo}, {zhi}] (units or up-axis?)")
-    return MotionClip(clip.clip_id, clip.fps, clip.root_pos, quat, dof, clip.source, clip.captions)
+
+
+def _check_speeds(clip: MotionClip, src: str, max_root: float, max_joint: float) -> None:
+    """Finite-difference speeds between consecutive source frames; the first frame past a bound rejects."""
+    v = np.linalg.norm(np.diff(clip.root_pos, axis=0), axis=1) * clip.fps
+    fast = v > max_root
+    if fast.any():
+        f = int(np.argmax(fast))
+        raise FormatError(src, f"frame {f + 1}", f"root moves at {v[f]:.4g} m/s from frame {f} to {f + 1} "
+                          f"(> max_root_speed {max_root:g} m/s: a jump in the data, or the wrong source fps?)")
+    w = np.abs(np.diff(clip.dof_pos, axis=0)) * clip.fps
+    fast = w > max_joint
+    if fast.any():
+        f, j = np.argwhere(fast)[0]
+        raise FormatError(src, f"frame {f + 1}", f"{JOINT_NAMES[j]} moves at {w[f, j]:.4g} rad/s from frame {f} to "
+                          f"{f + 1} (> max_joint_speed {max_joint:g} rad/s)")
+
+
+def fit_captions(captions: list[tuple[Caption, tuple[str, str]]], duration: float, fps: float, clip_file: str,
+                 warnings: list[dict[str, str]]) -> list[Caption]:
+    """Keep whole-clip captions and spans with ``0 <= start < end <= duration`` (+ half a source frame).
+
+    ``captions`` pairs each caption with its ``(file, where)``; a dropped one is warned with them.
+    """
+    keep: list[Caption] = []
+    for cap, (file, where) in captions:
+        why = None if cap.whole_clip else _span_problem(cap.start, cap.end, duration + 0.5 / fps)
+        if why is None:
+            keep.append(cap)
+            continue
+        warnings.append({"file": file or clip_file, "where": where,
+                         "reason": f"caption span {cap.start:g}-{cap.end:g} s {why} (clip {clip_file}, "
+                                   f"{duration:.2f} s); caption dropped"})
+    return keep
+
+
+def _span_problem(start: float, end: float, limit: float) -> str | None:
+    if not (math.isfinite(start) and math.isfinite(end)):
+        return "is not finite"
+    if not 0.0 <= start < end:
+        return "is not 0 <= start < end"
+    if end > limit:
+        return "ends after the clip"
+    return None
 
 
 def resample(clip: MotionClip, fps: float) -> MotionClip:
@@ -145,12 +257,163 @@ def split_captions(clip: MotionClip, warnings: list[dict[str, str]]) -> list[Mot
     return out
 
 
+# ----------------------------------------------------------------------------------- sources
+_MAGIC = re.compile(r"[*?\[]")
+_SPECIAL = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+            (stat.S_ISBLK, "a block device"))
+
+
+def expand_source(src: Source) -> tuple[list[Path], list[dict[str, str]]]:
+    """The regular files of a source (sorted), and every entry skipped on the way with its reason.
+
+    A directory is listed (not recursively); anything else is a glob (``**`` = any depth), walked
+    without visiting a real directory twice, so a symlink loop cannot hang ingest.
+    """
+    skipped: list[dict[str, str]] = []
+    if Path(src.path).is_dir():
+        files = list(_list_dir(src.path, skipped))
+    else:
+        files = list(_glob(src.path, skipped))
+    return sorted(Path(f) for f in files), skipped
+
+
+def _skip(skipped: list[dict[str, str]], path: str, reason: str) -> None:
+    skipped.append({"file": path, "where": "", "reason": f"skipped: {reason}"})
+
+
+def _kind(path: str) -> tuple[str, str]:
+    """``("file" | "dir" | "skip", reason)`` of one entry; file links are followed, their targets judged."""
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        if os.path.islink(path):
+            return "skip", "symlink loop" if e.errno == errno.ELOOP else "broken symlink (its target does not exist)"
+        return "skip", f"cannot stat ({e.strerror or e})"
+    if stat.S_ISREG(st.st_mode):
+        return "file", ""
+    if stat.S_ISDIR(st.st_mode):
+        return "dir", ""
+    kind = next((name for test, name in _SPECIAL if test(st.st_mode)), "not a regular file")
+    return "skip", f"{kind}, not a regular file"
+
+
+def _names(dirpath: str, skipped: list[dict[str, str]], hidden: bool = False) -> list[str]:
+    """Sorted entry names of a directory, hidden ones only if asked (an unreadable one is reported, yields none)."""
+    try:
+        with os.scandir(dirpath or os.curdir) as it:
+            return sorted(e.name for e in it if hidden or not e.name.startswith("."))
+    except (FileNotFoundError, NotADirectoryError):  # a missing source: reported once as "no files match"
+        return []
+    except OSError as e:
+        _skip(skipped, dirpath or os.curdir, f"cannot list the directory ({e.strerror or e})")
+        return []
+
+
+def _list_dir(dirpath: str, skipped: list[dict[str, str]]) -> Iterator[str]:
+    for name in _names(dirpath, skipped):
+        path = os.path.join(dirpath, name)
+        kind, why = _kind(path)
+        if kind == "file":
+            yield path
+        elif kind == "dir":
+            _skip(skipped, path, "a directory (directory sources are not searched recursively: use a glob like "
+                                 "'dir/**/*.csv')")
+        else:
+            _skip(skipped, path, why)
+
+
+def _glob(pattern: str, skipped: list[dict[str, str]]) -> Iterator[str]:
+    """Files matching ``pattern`` (glob syntax, ``**`` recursive, hidden names not matched by wildcards)."""
+    parts = Path(pattern).parts
+    first = next((i for i, p in enumerate(parts) if _MAGIC.search(p)), None)
+    if first is None:  # a plain path
+        if os.path.lexists(pattern):
+            kind, why = _kind(pattern)
+            if kind == "file":
+                yield pattern
+            elif kind == "skip":
+                _skip(skipped, pattern, why)
+        return
+    base = os.path.join(*parts[:first]) if first else ""
+    yield from _match(base, parts[first:], skipped, set())
+
+
+def _match(dirpath: str, parts: tuple[str, ...], skipped: list[dict[str, str]],
+           visited: set[tuple[int, int]]) -> Iterator[str]:
+    part, rest = parts[0], parts[1:]
+    if part == "**":
+        yield from _recurse(dirpath, rest or ("*",), skipped, visited)
+        return
+    if _MAGIC.search(part):
+        names = [n for n in _names(dirpath, skipped, hidden=part.startswith(".")) if fnmatch.fnmatch(n, part)]
+    else:
+        names = [part] if os.path.lexists(os.path.join(dirpath, part)) else []
+    for name in names:
+        path = os.path.join(dirpath, name)
+        kind, why = _kind(path)
+        if kind == "skip":
+            _skip(skipped, path, why)
+        elif kind == "file" and not rest:
+            yield path
+        elif kind == "dir" and rest:
+            yield from _match(path, rest, skipped, visited)
+
+
+def _recurse(dirpath: str, rest: tuple[str, ...], skipped: list[dict[str, str]],
+             visited: set[tuple[int, int]]) -> Iterator[str]:
+    """``**``: ``rest`` matched in ``dirpath`` and in every directory below it, each real directory once."""
+    try:
+        st = os.stat(dirpath or os.curdir)
+    except OSError:  # a missing base folder: nothing matches
+        return
+    if (st.st_dev, st.st_ino) in visited:
+        _skip(skipped, dirpath, "directory already searched (a symlink loop, or a second link to the same folder)")
+        return
+    visited.add((st.st_dev, st.st_ino))
+    yield from _match(dirpath, rest, skipped, visited)
+    for name in _names(dirpath, skipped):
+        path = os.path.join(dirpath, name)
+        if os.path.isdir(path):  # the loop guard above stops a link back up the tree
+            yield from _recurse(path, rest, skipped, visited)
+
+
 # ----------------------------------------------------------------------------------- driver
-def expand_source(src: Source) -> list[Path]:
-    p = Path(src.path)
-    if p.is_dir():
-        return sorted(f for f in p.iterdir() if f.is_file() and not f.name.startswith("."))
-    return sorted(Path(f) for f in glob.glob(src.path, recursive=True) if os.path.isfile(f))
+def load_clip(f: Path, src: Source, cfg: IngestConfig, robot: G1, seen: dict[str, str],
+              warnings: list[dict[str, str]]) -> tuple[MotionClip, float, float]:
+    """Read, validate and resample one file: (clip at ``cfg.fps``, source duration s, source fps).
+
+    Raises :class:`FormatError` naming the file and the place.
+    """
+    try:
+        str(f).encode("utf-8")
+    except UnicodeEncodeError:
+        raise FormatError(f, "", "file name is not UTF-8 (rename the file)") from None
+    clip = read_motion(f, src.format, src.fps)
+    if clip.clip_id in seen:
+        raise FormatError(f, "", f"duplicate clip id '{clip.clip_id}' (also {seen[clip.clip_id]})")
+    clip = validate(clip, robot, cfg, warnings)
+    duration, fps = clip.duration, clip.fps
+    clip = resample(clip, cfg.fps)
+    if clip.duration < cfg.min_seconds:
+        raise FormatError(f, "", f"too short: {clip.duration:.2f} s < min_seconds {cfg.min_seconds}")
+    return clip, duration, fps
+
+
+def _open_source(src: Source, rejected: list[dict[str, str]],
+                 warnings: list[dict[str, str]]) -> tuple[list[Path], CaptionIndex]:
+    """A source's files and captions; what was skipped goes to ``rejected``, caption problems to ``warnings``."""
+    try:
+        files, skipped = expand_source(src)
+    except Exception as e:  # e.g. a tree too deep to walk: this source is lost, the others are not
+        files, skipped = [], [{"file": src.path, "where": "", "reason": f"cannot list: {type(e).__name__}: {e}"}]
+    rejected.extend(skipped)
+    try:
+        caps = read_captions(src.captions)
+    except Exception as e:  # the readers report bad lines themselves; this is a last resort
+        caps = CaptionIndex(warnings=[{"file": str(src.captions), "where": "",
+                                       "reason": f"captions unreadable: {type(e).__name__}: {e}"}])
+    warnings.extend(caps.warnings)
+    return files, caps
 
 
 def ingest(cfg: IngestConfig, robot: G1, progress: bool = True) -> IngestResult:
@@ -161,21 +424,13 @@ def ingest(cfg: IngestConfig, robot: G1, progress: bool = True) -> IngestResult:
     seen: dict[str, str] = {}
     per_source: list[dict[str, Any]] = []
     for src in cfg.sources:
-        files = expand_source(src)
-        caps: CaptionIndex = read_captions(src.captions)
-        warnings.extend(caps.warnings)
+        files, caps = _open_source(src, rejected, warnings)
         n_ok = 0
         if not files:
             rejected.append({"file": src.path, "where": "", "reason": "no files match this source (missing or empty)"})
         for f in tqdm(files, desc=f"ingest {src.path}", disable=not progress, leave=False):
             try:
-                clip = read_motion(f, src.format, src.fps)
-                if clip.clip_id in seen:
-                    raise FormatError(f, "", f"duplicate clip id '{clip.clip_id}' (also {seen[clip.clip_id]})")
-                clip = validate(clip, robot, cfg, warnings)
-                clip = resample(clip, cfg.fps)
-                if clip.duration < cfg.min_seconds:
-                    raise FormatError(f, "", f"too short: {clip.duration:.2f} s < min_seconds {cfg.min_seconds}")
+                clip, duration, fps = load_clip(f, src, cfg, robot, seen, warnings)
             except FormatError as e:
                 rejected.append(e.as_record())
                 continue
@@ -183,7 +438,7 @@ def ingest(cfg: IngestConfig, robot: G1, progress: bool = True) -> IngestResult:
                 rejected.append({"file": str(f), "where": "", "reason": f"unexpected {type(e).__name__}: {e}"})
                 continue
             seen[clip.clip_id] = str(f)
-            clip.captions = caps.get(clip.clip_id)
+            clip.captions = fit_captions(caps.get_with_origin(clip.clip_id), duration, fps, str(f), warnings)
             if not clip.captions:
                 warnings.append({"file": str(f), "where": "", "reason": "no captions"})
             clips.extend(c for c in split_captions(clip, warnings)
