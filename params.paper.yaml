@@ -23,6 +23,9 @@ ingest:
       format: mjlab_csv
       fps: 50
       captions: data/raw/synth/texts
+    - path: data/raw/g1-moves/motions/*.csv   # real G1 mocap, unlabeled (tracker only; CC-BY-4.0)
+      format: mjlab_csv
+      fps: 60
     # - {path: data/raw/humanml3d_g1/*.pkl, format: gmr_pkl, captions: data/raw/humanml3d/texts}
     # - {path: data/raw/lafan1_g1/*.csv, format: mjlab_csv, fps: 30}
   quat_norm_tol: 0.05        # |‖q‖ − 1| beyond this rejects the clip, below it renormalizes
@@ -30,6 +33,10 @@ ingest:
   joint_limit_policy: clamp  # beyond the margin: clamp (and warn) or reject
   min_seconds: 1.0
   root_height_range: [0.05, 2.5]
+  max_root_xy: 1000.0
+  max_root_speed: 20.0
+  max_joint_speed: 200.0
+  joint_limit_clamp_max: 0.5
 
 features:
   fps: 30                 # every clip is resampled to this rate at ingest
@@ -57,6 +64,11 @@ label:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+    request_deadline_s: 120
+    max_reply_bytes: 1048576
+    max_requests_per_item: 6
+    max_consecutive_failures: 10
+    max_fallback_fraction: 0.2
 
 tags:
   backend: llm    # (paper: LLM-extracted action tags)
@@ -74,6 +86,11 @@ tags:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+    request_deadline_s: 120
+    max_reply_bytes: 1048576
+    max_requests_per_item: 6
+    max_consecutive_failures: 10
+    max_fallback_fraction: 0.2
 
 train_diffusion:          # the generator at the paper's size (appendix "Motion Generation Module")
   steps: 200000

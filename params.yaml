@@ -30,6 +30,10 @@ ingest:
   joint_limit_policy: clamp  # beyond the margin: clamp (and warn) or reject
   min_seconds: 1.0
   root_height_range: [0.05, 2.5]
+  max_root_xy: 1000.0        # m: |x|, |y| of the root beyond this rejects the clip (frame and value named)
+  max_root_speed: 20.0       # m/s between frames (real G1 Moves max 4.8, procedural 3.2)
+  max_joint_speed: 200.0     # rad/s between frames (real G1 Moves max 103.6: single-frame retargeting jumps)
+  joint_limit_clamp_max: 0.5 # rad past a limit that `clamp` still absorbs; beyond it the clip is rejected
 
 features:
   fps: 30                 # every clip is resampled to this rate at ingest
@@ -57,6 +61,11 @@ label:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+    request_deadline_s: 120        # wall time of one request, trickling replies included
+    max_reply_bytes: 1048576       # larger replies are refused, never cached
+    max_requests_per_item: 6       # retries and re-asks together
+    max_consecutive_failures: 10   # circuit breaker: then the rest fall back without calling
+    max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 tags:
   backend: offline
@@ -74,6 +83,11 @@ tags:
     temperature: 0.0
     json_mode: true
     cache_dir: data/cache/llm
+    request_deadline_s: 120        # wall time of one request, trickling replies included
+    max_reply_bytes: 1048576       # larger replies are refused, never cached
+    max_requests_per_item: 6       # retries and re-asks together
+    max_consecutive_failures: 10   # circuit breaker: then the rest fall back without calling
+    max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
   steps: 800

@@ -8,11 +8,30 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+
+def remove_stale_temps(path: str | os.PathLike[str]) -> list[Path]:
+    """Delete what a killed writer of ``path`` left beside it; returns the removed paths.
+
+    :func:`atomic_path` writes into ``.<name>.<8 random chars>/`` (and swaps a directory through
+    ``.<name>.old-<pid>``) next to ``path`` and removes them itself unless the process is killed (SIGKILL),
+    when they would stay behind, visible to ``git status``. Only entries with exactly those names are touched;
+    DVC runs one stage at a time, so no live writer owns them.
+    """
+    path = Path(path)
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.([A-Za-z0-9_]{{8}}|old-\d+)")
+    if not path.parent.is_dir():
+        return []
+    stale = [e for e in path.parent.iterdir() if pattern.fullmatch(e.name) and e.is_dir() and not e.is_symlink()]
+    for e in stale:
+        shutil.rmtree(e, ignore_errors=True)
+    return stale
 
 
 @contextlib.contextmanager
@@ -23,6 +42,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(path)  # a killed earlier writer of this path
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / path.name
     try:
         yield tmp

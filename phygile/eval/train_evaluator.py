@@ -289,7 +289,7 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
             if step % cfg.log_every == 0 or step == cfg.steps:
                 mean_loss = loss_sum / loss_n
                 history.append((step, mean_loss))
-                bar.set_postfix(loss=f"{mean_loss:.3f}")
+                bar.set_postfix(loss=f"{mean_loss:.3f}", refresh=False)
                 if live is not None:
                     live.step = step
                     live.log_metric("train/loss", mean_loss)

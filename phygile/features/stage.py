@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import re
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -17,26 +15,7 @@ from phygile.features.stats import compute_stats
 from phygile.robot.g1 import G1
 
 
-def remove_stale_temps(path: Path) -> list[Path]:
-    """Delete what a killed writer of ``path`` left beside it; returns the removed paths.
-
-    :func:`phygile.core.io.atomic_path` writes into ``.<name>.<8 random chars>/`` (and swaps a directory
-    through ``.<name>.old-<pid>``) next to ``path``, and removes them itself unless the process is killed
-    (SIGKILL / SIGTERM) — then they would stay behind, visible to ``git status``. Only entries with exactly
-    those names are touched. DVC runs one stage at a time, so no live writer owns them.
-    """
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.([A-Za-z0-9_]{{8}}|old-\d+)")
-    if not path.parent.is_dir():
-        return []
-    stale = [e for e in path.parent.iterdir() if pattern.fullmatch(e.name) and e.is_dir() and not e.is_symlink()]
-    for e in stale:
-        shutil.rmtree(e, ignore_errors=True)
-    return stale
-
-
 def run_features(p: dict[str, Any], robot: G1, motions: Path, out_dir: Path, stats_path: Path) -> dict[str, Any]:
-    for out in (out_dir, stats_path):
-        remove_stale_temps(out)
     p = dict(p)
     ratios = p.pop("split", {"train": 0.8, "val": 0.1, "test": 0.1})
     salt = p.pop("split_salt", "phygile")

@@ -136,7 +136,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         if done % tcfg.log_every == 0 or done == tcfg.steps:
             row = {**logs, "val_x0_mse": val_loss, "lr": _lr(step, tcfg)}
             history.append({"step": done, **row})
-            bar.set_postfix(loss=f"{logs['loss']:.4f}", val=f"{val_loss:.4f}")
+            bar.set_postfix(loss=f"{logs['loss']:.4f}", val=f"{val_loss:.4f}", refresh=False)
             if live is not None:
                 live.step = done
                 for k, v in row.items():
