@@ -232,6 +232,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   levels: [1, 2]
   exclude_levels: [11, 12]
   split: train
+  include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)
   max_clips: null
   num_steps_per_env: 24
   num_learning_epochs: 5
@@ -254,6 +255,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   critic_hidden_dims: [2048, 1024, 512]
   activation: elu
   action_scale: effort    # 0.25 * effort / kp per joint (mjlab)
+  action_origin: default   # q_default + s·a (the paper); reference = residual around the reference
   eval_steps: 500
   eval_envs: 1024
   nthread: 0
@@ -265,6 +267,7 @@ eval_tracking:            # test-split tracking metrics + MCAP rollouts
   split: test
   levels: null            # null = every level
   exclude_levels: []
+  unlabeled: true          # also the split's captionless clips (the 'unlabeled' row)
   domain_rand: false
   obs_noise: false
   max_envs: 1024

@@ -229,6 +229,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   levels: [1, 2]
   exclude_levels: [11, 12]
   split: train
+  include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)
   max_clips: null
   num_steps_per_env: 24
   num_learning_epochs: 5
@@ -251,6 +252,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   critic_hidden_dims: [256, 128]
   activation: elu
   action_scale: effort    # 0.25 * effort / kp per joint (mjlab); or a number (rad per unit action)
+  action_origin: reference   # residual q_ref + s·a (measured better at 150 it, see docs/tracker.md); paper: default
   eval_steps: 250
   eval_envs: null
   nthread: 0
@@ -262,6 +264,7 @@ eval_tracking:            # test-split tracking metrics + MCAP rollouts
   split: test
   levels: null            # null = every level
   exclude_levels: []
+  unlabeled: true          # also the split's captionless clips (the 'unlabeled' row)
   domain_rand: false
   obs_noise: false
   max_envs: 64

@@ -20,6 +20,8 @@ Run: ``.venv/bin/python bench/train_throughput.py [--envs 128 256 512] [--iterat
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
 import time
 from collections import defaultdict
@@ -32,14 +34,14 @@ import mujoco
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from env_throughput import _bench_clips, raw_step_rate  # noqa: E402
+from env_throughput import _bench_clips, raw_step_rate
 
-from phygile.core.params import load_params, section  # noqa: E402
-from phygile.gmt import GMTConfig, MotionLibrary  # noqa: E402
-from phygile.gmt.env import TrackingEnv  # noqa: E402
-from phygile.gmt.train import GMTTrainConfig, ResumableRunner, resolve_action_scale, runner_config  # noqa: E402
-from phygile.robot import G1  # noqa: E402
-from phygile.sim.randomization import DomainRandConfig  # noqa: E402
+from phygile.core.params import load_params, section
+from phygile.gmt import GMTConfig, MotionLibrary
+from phygile.gmt.env import TrackingEnv
+from phygile.gmt.train import GMTTrainConfig, ResumableRunner, resolve_action_scale, runner_config
+from phygile.robot import G1
+from phygile.sim.randomization import DomainRandConfig
 
 PARTS = ("physics", "mdp", "inference", "update", "other")
 
@@ -70,8 +72,10 @@ def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, floa
     lib = MotionLibrary(robot, _bench_clips(robot))
     env = TrackingEnv(robot, lib, GMTConfig(), cfg.num_envs, DomainRandConfig(), seed=0, nthread=cfg.nthread,
                       action_scale=resolve_action_scale(cfg.action_scale, robot))
-    runner = ResumableRunner(env, runner_config(cfg), log_dir=None, device="cpu")
-    runner.learn(1)  # warm-up (allocations, first MuJoCo contacts)
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's model summary
+        runner = ResumableRunner(env, runner_config(cfg), log_dir=None, device="cpu",
+                                 update_threads=cfg.update_threads)
+        runner.learn(1)  # warm-up (allocations, first MuJoCo contacts)
     timers = Timers()
     timers.wrap(env.sim, "step", "physics")
     timers.wrap(env, "step", "env")
@@ -80,7 +84,8 @@ def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, floa
     timers.wrap(runner.alg, "compute_returns", "update")
     timers.wrap(runner.alg, "update", "update")
     t0 = time.perf_counter()
-    runner.learn(iterations)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(iterations)
     wall = time.perf_counter() - t0
     t = dict(timers.total)
     t["mdp"] = t.pop("env") - t["physics"]
@@ -95,10 +100,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--nthread", type=int, default=0, help="MuJoCo batch threads (0: all CPUs)")
     ap.add_argument("--params", default="params.yaml", help="train_gmt settings (PPO, networks, action scale)")
+    ap.add_argument("--update-threads", type=int, default=None, help="override train_gmt.update_threads")
     args = ap.parse_args(argv)
     robot = G1()
     base = GMTTrainConfig.from_params(section(load_params(args.params), "train_gmt"))
-    print(f"mujoco {mujoco.__version__}, torch threads {base.torch_threads}, batch nthread {args.nthread}, "
+    if args.update_threads is not None:
+        base = replace(base, update_threads=args.update_threads)
+    print(f"mujoco {mujoco.__version__}, torch threads {base.torch_threads} (update {base.update_threads or 'all'}), "
+          f"batch nthread {args.nthread}, "
           f"{base.num_steps_per_env} steps/env, {base.num_learning_epochs} epochs x {base.num_mini_batches} mini-batches")
     head = f"{'envs':>5} {'raw':>9} {'loop':>9} {'loop/raw':>8} " + " ".join(f"{p:>9}" for p in PARTS)
     print(head)

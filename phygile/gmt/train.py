@@ -107,7 +107,8 @@ class GMTTrainConfig:
     eval_steps: int = bounded(250, ge=0)
     eval_envs: int | None = bounded(None, ge=1)  # None: num_envs
     nthread: int = bounded(0, ge=0)  # MuJoCo batch threads (0: all CPUs)
-    torch_threads: int = bounded(1, ge=1)
+    torch_threads: int = bounded(1, ge=1)  # during the rollout (MuJoCo's batch threads need the cores)
+    update_threads: int = bounded(0, ge=0)  # during the PPO update, when the simulator is idle (0: all CPUs)
     device: str = "cpu"
     quiet: bool = True  # swallow rsl-rl's per-iteration console report (the progress bar shows the figures)
 
@@ -212,6 +213,22 @@ class ResumableRunner(OnPolicyRunner):
     generators and the logger's episode buffers. Together with the episode restart at every checkpoint
     interval (:func:`train_gmt`) this makes a killed-and-resumed run equal an uninterrupted one.
     """
+
+    def __init__(self, env: TrackingEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",
+                 update_threads: int = 0) -> None:
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        update, threads = self.alg.update, update_threads or os.cpu_count() or 1
+
+        def update_with_all_threads() -> dict[str, float]:
+            """The PPO epochs run while the simulator is idle: give torch the cores MuJoCo used."""
+            rollout = torch.get_num_threads()
+            torch.set_num_threads(threads)
+            try:
+                return update()
+            finally:
+                torch.set_num_threads(rollout)
+
+        self.alg.update = update_with_all_threads  # type: ignore[method-assign]
 
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
@@ -388,7 +405,7 @@ def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainCon
 # -- resume ------------------------------------------------------------------------------------------------------
 def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str]) -> str:
     """Hash of everything that shapes a training run except its length (``iterations``) and logging."""
-    skip = {"iterations", "save_interval", "quiet", "eval_steps", "eval_envs", "nthread"}
+    skip = {"iterations", "save_interval", "quiet", "eval_steps", "eval_envs", "nthread", "update_threads"}
     train = {k: v for k, v in asdict(cfg).items() if k not in skip}
     return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids, {"resume_format": RESUME_FORMAT})
 
@@ -471,7 +488,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     train_cfg = runner_config(cfg)
     quiet = contextlib.redirect_stdout(io.StringIO()) if cfg.quiet else contextlib.nullcontext()
     with quiet:
-        runner = ResumableRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device)
+        runner = ResumableRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device,
+                                 update_threads=cfg.update_threads)
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
     actor = runner.alg.get_policy()
     baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
