@@ -3,19 +3,23 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
-LOCKHASH := $(shell cat requirements.lock pyproject.toml | sha1sum | cut -c1-12)
+LOCKHASH := $(shell cat requirements.lock requirements-dev.lock pyproject.toml | sha1sum | cut -c1-12)
 STAMP := $(VENV)/.installed-$(LOCKHASH)
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: install pipeline test lint bench clean
+# the test-only pins of requirements-dev.lock (hypothesis and what it needs); mutmut's are installed by `make mutate`
+TEST_PINS := $(shell sed -n '/^hypothesis==/p; /^sortedcontainers==/p' requirements-dev.lock)
+
+.PHONY: install pipeline test lint bench mutate clean
 
 install: $(STAMP)
 
-$(STAMP): requirements.lock pyproject.toml
+$(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q -r requirements.lock
+	$(PY) -m pip install -q $(TEST_PINS)
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	@rm -f $(VENV)/.installed-* && touch $@
 
@@ -28,6 +32,12 @@ test: install
 
 lint: install
 	$(VENV)/bin/ruff check phygile stages tests bench
+
+# mutation testing of the core modules, each against its own tests (≈ 1 h on 2 cores; not part of test/CI):
+# results in build/mutate/scores.json and build/mutate/<group>/survivors.txt; see docs/testing.md
+mutate: install
+	$(PY) -m pip install -q -r requirements-dev.lock
+	$(PY) bench/mutate.py $(MUTATE_ARGS)
 
 bench: install
 	$(PY) bench/features.py

@@ -323,3 +323,84 @@ def test_train_config_from_params() -> None:
         TrainEvaluatorConfig.from_params({"model": {"width": 3}})
     with pytest.raises(ValueError):
         TrainEvaluatorConfig.from_params({"min_frames": 500})
+
+
+# -- mutation-testing follow-ups (issue #18) ---------------------------------------------------------
+
+def test_metric_input_errors_name_the_argument(rng: np.random.Generator) -> None:
+    x = rng.standard_normal((10, 4))
+    with pytest.raises(ValueError, match=r"^gt_emb must be \(N, D\)"):
+        fid(x[0], x)
+    with pytest.raises(ValueError, match=r"^gen_emb must be \(N, D\)"):
+        fid(x, x[0])
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        fid(x[:1], x)
+    # two samples per set are enough: Σ = sample covariance (ddof 1) of two points, by hand
+    a, b = np.array([[0.0, 0.0], [2.0, 0.0]]), np.array([[1.0, 1.0], [1.0, 3.0]])
+    # μa = (1, 0), Σa = diag(2, 0); μb = (1, 2), Σb = diag(0, 2): FID = 4 + Tr(Σa + Σb − 2 (Σa Σb)^½) = 4 + 4 − 0
+    assert fid(a, b) == pytest.approx(8.0, abs=1e-6)
+    with pytest.raises(ValueError, match=r"^multimodality: no groups$"):
+        multimodality([])
+    with pytest.raises(ValueError, match=r"^multimodality: group 1 has 1 samples \(need >= 2\)$"):
+        multimodality([x, x[:1]])
+    with pytest.raises(ValueError, match=r"^physical_metrics: no clips$"):
+        physical_metrics(G1(), [], FPS)
+
+
+def test_multimodality_sampling(rng: np.random.Generator) -> None:
+    # 12 samples, the first 10 identical: pairs drawn from all 12 reach the 2 far ones, pairs from the first
+    # n_pairs = 10 only would give exactly 0
+    g = np.zeros((12, 3))
+    g[10:] = 100.0
+    vals = [multimodality([g], n_pairs=10, rng=np.random.default_rng(s)) for s in range(5)]
+    assert max(vals) > 10.0
+    # as many samples as pairs: both draws are permutations (no replacement), so the one far point is drawn exactly
+    # once per draw: 2 pairs at distance 100 of 10 (mean 20), or the far point paired with itself (0)
+    ten = np.zeros((10, 2))
+    ten[3] = [60.0, 80.0]
+    perm = [multimodality([ten], n_pairs=10, rng=np.random.default_rng(s)) for s in range(8)]
+    assert set(perm) <= {0.0, 20.0} and 20.0 in perm
+    # fewer samples than pairs: drawn with replacement (3 samples, 10 pairs), and the result is the mean distance
+    tri = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+    m = multimodality([tri], n_pairs=10, rng=np.random.default_rng(0))
+    assert 0.0 < m < 5.0
+    # the rng passed is the one used: same seed same value, another seed (almost surely) another value
+    groups = [rng.standard_normal((30, 8)) for _ in range(3)]
+    one = multimodality(groups, rng=np.random.default_rng(1))
+    assert one == multimodality(groups, rng=np.random.default_rng(1))
+    assert one != multimodality(groups, rng=np.random.default_rng(2))
+    assert multimodality(groups) == multimodality(groups, rng=np.random.default_rng(0))  # None → default_rng(0)
+
+
+def test_mean_std_single_run_and_keys() -> None:
+    one = mean_std([{"fid": 2.5}])
+    assert one == {"fid": {"mean": 2.5, "std": 0.0, "conf95": 0.0, "n": 1}}
+
+
+def test_physical_metrics_passes_floor_options_on(robot: G1, rng: np.random.Generator) -> None:
+    clip = make_clip(robot, rng, 0.5, "wave")
+    clip.root_pos[:, 2] += 0.2  # floating, far beyond the default 5 mm tolerance (not beyond 1 m)
+    q = [representation_to_qpos(representation_from_clip(clip))]
+    tight, loose = physical_metrics(robot, q, FPS), physical_metrics(robot, q, FPS, float_tol=1.0)
+    assert tight["num_clips"] == loose["num_clips"] == 1
+    assert tight["floating_mm"] == pytest.approx(floor_metrics(robot, q[0], FPS).floating_mm)
+    assert tight["floating_mm"] > 100.0 and loose["floating_mm"] == 0.0
+
+
+def test_frechet_distance_numerical_branches(rng: np.random.Generator) -> None:
+    from phygile.eval.metrics import frechet_distance
+
+    # full-rank Σ1, rank-1 Σ2 = b bᵀ: sqrtm(Σ1 Σ2) comes back complex with ~1e-8 imaginary noise, dropped; by hand
+    # Σ1 b bᵀ has the single nonzero eigenvalue bᵀ Σ1 b, so FID = ‖Δμ‖² + tr Σ1 + |b|² − 2 √(bᵀ Σ1 b)
+    a = rng.standard_normal((3, 3))
+    s1, b = a @ a.T, rng.standard_normal(3)
+    mu1, mu2 = np.array([1.0, 0.0, 0.0]), np.array([0.0, 2.0, 0.0])
+    expect = 5.0 + np.trace(s1) + b @ b - 2 * math.sqrt(b @ s1 @ b)
+    assert frechet_distance(mu1, s1, mu2, np.outer(b, b)) == pytest.approx(expect, rel=1e-6)
+    # a product without a square root (nilpotent: not a covariance, but the documented fallback): ε = 1e-6 is
+    # added to both diagonals; (N + εI)(1 + ε) has the double eigenvalue ε(1 + ε): FID = 2 − 4 √(ε(1 + ε))
+    nil = np.array([[0.0, 1.0], [0.0, 0.0]])
+    got = frechet_distance(np.zeros(2), nil, np.zeros(2), np.eye(2))
+    assert got == pytest.approx(2.0 - 4.0 * math.sqrt(1e-6 * (1 + 1e-6)), rel=1e-4)
+    with pytest.raises(ValueError, match=r"^emb_groups\[1\] must be \(N, D\)"):
+        multimodality([np.zeros((3, 2)), np.zeros(3)])

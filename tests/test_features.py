@@ -19,7 +19,7 @@ from phygile.features.extract import (
     stance_offsets,
 )
 from phygile.features.inverse import features_to_motion
-from phygile.features.stats import FeatureStats, compute_stats
+from phygile.features.stats import STD_FLOORS, FeatureStats, compute_stats
 from phygile.robot import G1, JOINT_NAMES
 
 FPS = 30.0
@@ -199,7 +199,7 @@ def test_stats_normalize_inverse(tmp_path, rng: np.random.Generator) -> None:
     np.testing.assert_allclose(st.std, ref.std, atol=1e-9)
     mask = L.normalized_mask()
     np.testing.assert_allclose(st.mean[mask], x[:, mask].mean(0), atol=1e-4)
-    assert np.all(st.mean[~mask] == 0) and np.all(st.std[~mask] == 1) and st.std[6] == 1e-6
+    assert np.all(st.mean[~mask] == 0) and np.all(st.std[~mask] == 1) and st.std[6] == STD_FLOORS["root_height"]
     z = st.normalize(x)
     np.testing.assert_array_equal(z[:, ~mask], x[:, ~mask])
     np.testing.assert_allclose(np.delete(z.std(0), 6)[np.delete(mask, 6)], 1.0, atol=1e-3)
@@ -255,3 +255,151 @@ def test_dataset_round_trip(tmp_path, rng: np.random.Generator) -> None:
     write_feature_dataset(out, feats, meta)  # rewrite in place: atomic, byte-identical
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(before) == ["clips.parquet", "test.parquet", "train.parquet", "val.parquet"]
+
+
+# -- mutation-testing follow-ups (issue #18) ------------------------------------------------------
+
+def test_small_pieces_by_hand(robot: G1) -> None:
+    from phygile.features.extract import canonicalize_clip, extract_features_batch, foot_contacts, forward_diff
+    from phygile.features.inverse import features_to_clip
+
+    x = np.array([0.0, 1.0, 3.0, 6.0, 10.0])[:, None]
+    np.testing.assert_array_equal(forward_diff(x, 0.5)[:, 0], [2.0, 4.0, 6.0, 8.0, 8.0])  # last repeats the previous
+    # two frames × two feet: speed is per foot and frame (the norm of its own x/y velocity)
+    height = np.zeros((2, 2))
+    vel = np.zeros((2, 2, 3))
+    vel[0, 1] = [0.006, 0.008, 5.0]  # 1 cm/s horizontal (z ignored): not below 0.01
+    vel[1, 0] = [0.003, 0.004, 0.0]  # 5 mm/s: still in contact
+    cfg = FeatureConfig()
+    np.testing.assert_array_equal(foot_contacts(height, vel, np.zeros(2), cfg), [[1, 0], [1, 1]])
+    with pytest.raises(KeyError, match="features"):
+        FeatureConfig.from_params({"fsp": 30})
+    clip = stand_clip(robot, 4, root_xy=np.tile([2.0, -1.0], (4, 1)))
+    clip.source, clip.captions = "src.csv", []
+    can = canonicalize_clip(clip)
+    np.testing.assert_allclose(can.root_pos[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(can.root_pos[:, 2], clip.root_pos[:, 2])
+    assert can.source == "src.csv" and can.root_quat.shape == (4, 4) and can.fps == clip.fps
+    other = stand_clip(robot, 3)
+    other.clip_id = "other"
+    batch = extract_features_batch(robot, [clip, other])
+    assert list(batch) == ["stand", "other"] and batch["other"].shape == (3, 262)
+    np.testing.assert_array_equal(batch["stand"], extract_features(robot, clip))
+    with pytest.raises(ValueError, match="duplicate"):
+        extract_features_batch(robot, [clip, clip])
+    back = features_to_clip(robot, batch["stand"], FPS, clip_id="g")
+    pos, quat, dof = features_to_motion(robot, batch["stand"], FPS)
+    assert (back.clip_id, back.fps) == ("g", FPS)
+    for a, b in ((back.root_pos, pos), (back.root_quat, quat), (back.dof_pos, dof)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_stats_file_round_trip(tmp_path, rng: np.random.Generator) -> None:
+    import json
+
+    x = rng.normal(0.0, 2.0, (40, 262))
+    st = compute_stats(x)
+    assert st.num_frames == 40
+    st.save(tmp_path / "s.json")
+    back = FeatureStats.load(tmp_path / "s.json")
+    assert back.num_frames == 40 and back.layout_version == L.LAYOUT_VERSION
+    np.testing.assert_array_equal(back.std, st.std)
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert d["num_frames"] == 40
+    del d["num_frames"]
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    assert FeatureStats.load(tmp_path / "old.json").num_frames == 0  # older files have no count
+    d["layout_version"] = "g1-999/0"
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"bad\.json: layout version 'g1-999/0' != 'g1-262/1'"):
+        FeatureStats.load(tmp_path / "bad.json")
+    z = st.normalize(x.astype(np.float32))
+    assert z.dtype == np.float32 and st.denormalize(z).dtype == np.float32
+
+
+def test_split_rule_by_hand() -> None:
+    import hashlib
+
+    from phygile.features.dataset import hash_unit
+
+    def u(key: str, salt: str = "phygile") -> float:  # sha256(salt + key), first 8 bytes big-endian / 2**64
+        return int.from_bytes(hashlib.sha256((salt + key).encode()).digest()[:8], "big") / 2.0**64
+
+    keys = [f"clip{i}" for i in range(200)]
+    assert all(hash_unit(k) == u(k) for k in keys[:20])
+    # buckets in canonical order train [0, 0.8), val [0.8, 0.9), test [0.9, 1), whatever the order of the keys given
+    for k in keys:
+        want = "train" if u(k) < 0.8 else "val" if u(k) < 0.9 else "test"
+        assert assign_split(k) == want == assign_split(k, {"test": 0.1, "val": 0.1, "train": 0.8})
+        assert assign_split(k + "#3") == want  # a sub-clip follows its parent
+
+
+def test_dataset_edge_cases(tmp_path) -> None:
+    feats = {"b": np.ones((3, 262), np.float32), "a": np.zeros((2, 262), np.float32)}
+    write_feature_dataset(tmp_path / "f", feats, {"a": {"num_captions": 2}}, ratios={"train": 1.0, "val": 0.0,
+                                                                                    "test": 0.0})
+    x, index = load_split(tmp_path / "f", "val")  # an empty split
+    assert x.shape == (0, 262) and x.dtype == np.float32 and len(index) == 0
+    x, index = load_split(tmp_path / "f", "train")
+    assert list(index["clip_id"]) == ["a", "b"] and list(index["offset"]) == [0, 2]
+    assert list(index.index) == [0, 1] and "index" not in index.columns
+    np.testing.assert_array_equal(x, np.concatenate([feats["a"], feats["b"]]))
+    import pyarrow.parquet as pq
+
+    clips = pq.read_table(tmp_path / "f" / "clips.parquet")
+    assert str(clips.schema.field("num_frames").type) == "int32"
+    assert clips.column("num_captions").to_pylist() == [2, None]  # meta for one clip only: the other is null
+
+
+def test_features_stage(robot: G1, tmp_path, rng: np.random.Generator) -> None:
+    import pyarrow.parquet as pq
+
+    from phygile.data.motion import Caption, write_motions
+    from phygile.features.dataset import load_clips
+    from phygile.features.stage import run_features
+
+    clips = []
+    for i in range(10):
+        c = synth_clip(robot, rng, seconds=0.5, clip_id=f"s{i}")
+        c.captions = [Caption("a person walks")] * (i % 3)
+        clips.append(c)
+    write_motions(tmp_path / "m.parquet", clips)
+    out, stats = tmp_path / "features", tmp_path / "stats.json"
+    summary = run_features({}, robot, tmp_path / "m.parquet", out, stats)
+    split = {c.clip_id: assign_split(c.clip_id) for c in clips}  # default ratios 0.8 / 0.1 / 0.1, salt "phygile"
+    assert summary == {"clips": 10, "frames": 150,
+                       "split_clips": {s: list(split.values()).count(s) for s in ("train", "val", "test")}}
+    feats = {c.clip_id: extract_features(robot, c) for c in clips}
+    train = np.concatenate([feats[c] for c in sorted(feats) if split[c] == "train"])
+    np.testing.assert_allclose(FeatureStats.load(stats).mean, compute_stats(train).mean, atol=1e-9)
+    index = load_clips(out).set_index("clip_id")
+    assert index.loc["s4", "num_captions"] == 1 and index.loc["s5", "num_captions"] == 2
+    assert (index["fps"] == FPS).all() and dict(index["split"]) == split
+    assert list(index.columns) == ["split", "offset", "num_frames", "fps", "num_captions"]
+    x, _ = load_split(out, "train")
+    np.testing.assert_array_equal(x, train)
+    assert pq.read_table(out / "clips.parquet").num_rows == 10
+    slow = MotionClip("slow", 50.0, clips[0].root_pos, clips[0].root_quat, clips[0].dof_pos)
+    write_motions(tmp_path / "bad.parquet", [slow])
+    with pytest.raises(ValueError, match="rerun ingest"):
+        run_features({}, robot, tmp_path / "bad.parquet", tmp_path / "f2", tmp_path / "s2.json")
+
+
+def test_inverse_helpers_by_hand() -> None:
+    from phygile.features.inverse import remove_yaw, twist_angle
+
+    def rz(a: float) -> np.ndarray:
+        return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+    def ry(a: float) -> np.ndarray:
+        return np.array([[np.cos(a), 0, np.sin(a)], [0, 1.0, 0], [-np.sin(a), 0, np.cos(a)]])
+
+    np.testing.assert_allclose(remove_yaw(rz(0.7) @ ry(0.2)), ry(0.2), atol=1e-12)
+    np.testing.assert_allclose(remove_yaw(np.stack([rz(-2.0) @ ry(-0.3), rz(3.0)])), np.stack([ry(-0.3), np.eye(3)]),
+                               atol=1e-12)
+    z = np.array([0.0, 0.0, 1.0])
+    h = 0.25  # half of 0.5 rad
+    assert twist_angle(np.array([np.cos(h), 0, 0, np.sin(h)]), z) == pytest.approx(0.5)
+    assert twist_angle(-np.array([np.cos(h), 0, 0, np.sin(h)]), z) == pytest.approx(0.5)  # q and −q: same rotation
+    assert twist_angle(np.array([-np.cos(h), 0, 0, np.sin(h)]), z) == pytest.approx(-0.5)  # a turn of 2π − 0.5
+    assert twist_angle(np.array([0.0, 0, 0, 1.0]), z) == pytest.approx(np.pi)  # range (−π, π]: π itself stays

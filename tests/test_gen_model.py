@@ -389,3 +389,82 @@ def test_training_loss_and_overfit_smoke() -> None:
         opt.step()
         losses.append(logs["x0_mse"])
     assert losses[-1] < 0.5 * losses[0], losses[::10]
+
+
+# --- mutation-testing follow-ups (issue #18) ---------------------------------------------------------------
+def test_timestep_embedding_values() -> None:
+    """[cos(t ω_j), sin(t ω_j)], ω_j = 10000^(−j/half), by hand; an odd width is zero-padded."""
+    t = torch.tensor([7, 250])
+    omega = [10000.0 ** (-j / 5) for j in range(5)]
+    expect = [[math.cos(tt * w) for w in omega] + [math.sin(tt * w) for w in omega] for tt in (7, 250)]
+    torch.testing.assert_close(timestep_embedding(t, 10), torch.tensor(expect), atol=1e-4, rtol=1e-5)
+    odd = timestep_embedding(t, 11)
+    assert odd.shape == (2, 11) and torch.equal(odd[:, 10], torch.zeros(2))
+    torch.testing.assert_close(odd[:, :10], timestep_embedding(t, 10))
+
+
+def test_ddim_with_eta_one_is_the_ddpm_posterior() -> None:
+    """DDIM with η = 1 over one step t → t−1 is DDPM (Song et al. 2021, §4.1): σ² = β̃_t and the same mean
+    μ̃ = c₀ m̂_0 + c_t m_t, so with the same noise draw both steps agree."""
+    s = CosineSchedule(100)
+    g = torch.Generator().manual_seed(3)
+    x_t, x0 = torch.randn(4, 6, 5, generator=g), torch.randn(4, 6, 5, generator=g)
+    t = torch.tensor([99, 60, 20, 1])
+    ddpm = s.ddpm_step(x_t, t, x0, torch.Generator().manual_seed(9))
+    ddim = s.ddim_step(x_t, t, t - 1, x0, eta=1.0, generator=torch.Generator().manual_seed(9))
+    torch.testing.assert_close(ddim, ddpm, atol=2e-4, rtol=1e-4)
+    # and the posterior variance by hand at one t: β̃ = β (1 − ᾱ_{t−1}) / (1 − ᾱ_t)
+    ab = s.alphas_cumprod.double()
+    beta = 1 - ab[60] / ab[59]
+    assert float(s.post_std[60]) ** 2 == pytest.approx(float(beta * (1 - ab[59]) / (1 - ab[60])), rel=1e-4)
+
+
+def test_x0_loss_one_valid_frame_and_sample_t() -> None:
+    x0, hat = torch.zeros(1, 3, 4), torch.zeros(1, 3, 4)
+    hat[0, 0] = 3.0  # the only valid frame is off by 3 on every dim: loss 9
+    hat[0, 1:] = 100.0
+    assert float(CosineSchedule.x0_loss(x0, hat, torch.tensor([[True, False, False]]))) == pytest.approx(9.0)
+    s = CosineSchedule(50)
+    a = s.sample_t(500, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(a, s.sample_t(500, generator=torch.Generator().manual_seed(1)))
+    assert not torch.equal(a, s.sample_t(500, generator=torch.Generator().manual_seed(2)))
+    assert int(a.min()) == 0 and int(a.max()) == 49
+
+
+def test_tpmoe_init_and_implementation_choice() -> None:
+    """Expert weights start uniform in ±1/√fan_in (both signs); "auto" picks the cheaper contraction by the cost
+    model mixed = N·K·d + T·N·d vs basis = T·K·d + T·N·K (K experts, d model width)."""
+    torch.manual_seed(0)
+    moe = TPMoE(16, 7, num_experts=4, hidden=64)
+    for param, bound in ((moe.w1, 1 / 4), (moe.b1, 1 / 4), (moe.w2, 1 / 8), (moe.b2, 1 / 8)):
+        p = param.detach()
+        assert float(p.abs().max()) <= bound and float(p.min()) < -bound / 2 and float(p.max()) > bound / 2
+    # K = 4, d = 16: T = 100, N = 2 → mixed 2·4·16 + 100·2·16 = 3328 < basis 100·4·16 + 100·2·4 = 7200
+    assert moe.choose_impl(100, 2) == "mixed"
+    # T = 10, N = 20 → mixed 20·64 + 10·20·16 = 4480 > basis 10·64 + 10·20·4 = 1440
+    assert moe.choose_impl(10, 20) == "basis"
+    # T = 4, N = 4 → mixed 4·64 + 4·4·16 = 512 > basis 4·64 + 4·4·4 = 320
+    assert moe.choose_impl(4, 4) == "basis"
+    # T = 10, N = 3 → mixed 3·64 + 10·3·16 = 672 < basis 10·64 + 10·3·4 = 760 (the T·N·K term decides)
+    assert moe.choose_impl(10, 3) == "mixed"
+    assert TPMoE(16, 7, num_experts=4, hidden=8, impl="mixed").choose_impl(10, 20) == "mixed"
+
+
+def test_tpmoe_padding_in_the_middle_and_p_bar() -> None:
+    torch.manual_seed(0)
+    moe = TPMoE(8, 7, num_experts=3, hidden=6).double()
+    x, c, _, attn, fmask = _moe_inputs()
+    tmask = torch.tensor([[1, 0, 1, 1], [1, 1, 0, 1]], dtype=torch.bool)  # padded tokens before valid ones
+    dx, aux = moe(x, c, tmask, attn, fmask)
+    torch.testing.assert_close(dx, naive_reference(moe, x, c, tmask, attn, fmask), rtol=1e-5, atol=1e-10)
+    # p̄ = mean routing probability over the 6 valid tokens
+    _, probs = route(moe.gate(c), moe.top_k)
+    torch.testing.assert_close(aux["p_bar"], probs[tmask].mean(0).detach())
+    assert float(aux["p_bar"].sum()) == pytest.approx(1.0)
+
+
+def test_spatial_mask_defaults_are_the_papers() -> None:
+    """γ = 24, β = 0.25 by default (paper, TP-MoE): same as the explicit call."""
+    A = torch.tensor([[[0.8, 0.1], [0.2, 0.1], [0.05, 0.4]]])
+    torch.testing.assert_close(spatial_mask(A), spatial_mask(A, gamma=24.0, beta=0.25))
+    assert float(spatial_mask(A)[0, 1, 0]) == pytest.approx(0.5)  # A = 0.2 = β · max 0.8: on the threshold

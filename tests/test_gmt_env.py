@@ -11,13 +11,14 @@ import torch
 from tensordict import TensorDict
 
 from phygile.core import rotations as R
-from phygile.data.motion import MotionClip, write_motions
+from phygile.data.motion import MotionClip, read_motions, write_motions
 from phygile.data.synth.library import generate_clip
 from phygile.gmt import GMTConfig, MotionLibrary, ref_to_sim_state
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mdp import compute_rewards
 from phygile.gmt.train import (
     GMTTrainConfig,
+    evaluate_policy,
     latest_checkpoint,
     load_policy,
     runner_config,
@@ -188,7 +189,8 @@ def test_train_writes_checkpoint_and_resumes(robot, train_files, cfg, tmp_path):
     m1 = train_gmt(tc, cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live, features_dir=features)
     assert (m1["start_iteration"], m1["end_iteration"], m1["num_clips"]) == (0, 2, 2)
     assert latest_checkpoint(ck) == (ck / "model_1.pt", 1)
-    assert {"episode_length_s", "mpjpe_m", "falls_per_s"} <= set(m1["baseline"]) and m1["trained"]["mpjpe_m"] > 0
+    assert {"episode_length_s", "mpjpe_m", "falls_per_s"} <= set(m1["baseline"])
+    assert (m1["trained"]["steps"], m1["trained"]["num_envs"]) == (10.0, 4.0)
     assert "Metrics/mpjpe" in m1["last"] and "Reward/body_pos" in m1["last"]
     assert (live / "plots" / "metrics" / "Metrics" / "mpjpe.tsv").is_file()
     assert not (live / "plots" / "metrics" / "Perf").exists()  # wall-clock figures would make dvc.lock unstable
@@ -197,6 +199,12 @@ def test_train_writes_checkpoint_and_resumes(robot, train_files, cfg, tmp_path):
     obs = TensorDict({"policy": torch.randn(3, 616), "critic": torch.randn(3, 748), "future": torch.randn(3, 5, 65)},
                      batch_size=[3])
     assert actor(obs).shape == (3, 29)
+    # the saved policy is the evaluated one: rerunning the evaluation (same seed 0 + 10 000, same clips read back from
+    # motions.parquet) reproduces the "trained" figures exactly, the 10-step MPJPE included
+    lib = MotionLibrary(robot, read_motions(motions, meta["clip_ids"]), fps=cfg.motion.fps)
+    eval_env = TrackingEnv(robot, lib, cfg, 4, DomainRandConfig(), seed=10_000, nthread=1)
+    with torch.inference_mode():
+        assert evaluate_policy(eval_env, actor, tc.eval_steps) == m1["trained"]
 
     # a longer target resumes from the last checkpoint
     m2 = train_gmt(replace(tc, iterations=3), cfg, DomainRandConfig(), robot, motions, difficulty, out, live_dir=live,
@@ -254,14 +262,30 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
     policies = {"bent": _bent, "zero_action": zero_action_policy}
     r = evaluate_tracking(ec, cfg, DomainRandConfig(), robot, policies, motions, difficulty, features, tmp_path / "roll")
     assert r["num_clips"] == 2 and [c["clip_id"] for c in r["clips"]] == ["stand_0", "wave_0"]
+    # Regression values of this deterministic run (MuJoCo of requirements.lock, DR and noise off): neither policy
+    # keeps the robot up; the bent one falls (pelvis) within 0.3 s, the zero-action one (PD on the knees-bent
+    # default pose, not the clip's stand pose) loses the pelvis height on the stand clip and a foot on the wave clip.
+    expect = {  # clip: (end, tracked_s, mpjpe (m), mpjae (rad))
+        "bent": {"stand_0": ("root_z", 0.28, 0.177, 0.648), "wave_0": ("root_z", 0.30, 0.179, 0.652)},
+        "zero_action": {"stand_0": ("root_z", 1.56, 0.153, 0.0731), "wave_0": ("ee_z", 0.72, 0.0505, 0.0634)},
+    }
+    seconds = {"stand_0": 2.0, "wave_0": 3.0}  # clip durations: tracked_fraction = tracked_s / duration
     for name in policies:
-        o = r[name]["overall"]
+        o, rows = r[name]["overall"], r[name]["per_clip"]
         assert o["num_clips"] == 2 and set(r[name]["per_level"]) == {"1"}
-        assert 0.0 <= o["success_rate"] <= 1.0 and o["mpjpe"] > 0 and o["mpjpe_local"] <= o["mpjpe"] + 1e-9
-        assert sum(o["failures"].values()) == 2 - round(2 * o["success_rate"])
-        for row in r[name]["per_clip"].values():
-            assert row["end"] in ("time_out", "root_z", "anchor_ori", "ee_z", "diverged")
-            assert row["success"] == (row["end"] == "time_out") and 0 < row["tracked_fraction"] <= 1
+        for cid, (end, tracked_s, err, ang) in expect[name].items():
+            row = rows[cid]
+            assert (row["end"], row["success"]) == (end, False), (name, cid, row)
+            assert row["tracked_s"] == pytest.approx(tracked_s, abs=0.061), (name, cid, row)  # ± 3 control steps
+            assert row["tracked_fraction"] == pytest.approx(row["tracked_s"] / seconds[cid])
+            assert row["mpjpe"] == pytest.approx(err, rel=0.1) and row["mpjae"] == pytest.approx(ang, rel=0.1)
+            assert row["mpjpe_local"] < row["mpjpe"]  # part of the error is the drift of the root
+        assert o["success_rate"] == 0.0
+        assert o["failures"] == {"root_z": 2 if name == "bent" else 1, "anchor_ori": 0,
+                                 "ee_z": 0 if name == "bent" else 1, "diverged": 0}
+        for k in ("mpjpe", "mpjpe_local", "mpjae", "mpjve", "tracked_fraction"):  # overall = mean over the clips
+            assert o[k] == pytest.approx((rows["stand_0"][k] + rows["wave_0"][k]) / 2), k
+        assert r[name]["per_level"]["1"] == o
     # the metrics see a policy that bends every joint by 1 rad
     bent, zero = r["bent"]["overall"], r["zero_action"]["overall"]
     assert bent["mpjae"] > zero["mpjae"] + 0.2 and bent["tracked_fraction"] <= zero["tracked_fraction"]

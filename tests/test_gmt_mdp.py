@@ -406,3 +406,47 @@ def test_default_pose(robot) -> None:
         GMTConfig(default_pose={".*_knee_joint": 5.0}).default_dof(robot)
     idx = GMTIndices.from_robot(robot, GMTConfig())
     assert torch.allclose(idx.default_dof, torch.as_tensor(q, dtype=torch.float32))
+
+
+# ------------------------------------------------------------------- mutation-testing follow-ups (issue #18)
+def test_observation_terms_named_and_command_layout(lib, cfg, idx) -> None:
+    """The named terms (what a logger or an ablation reads) in order, called without a precomputed command,
+    concatenate to the observation; the command frame starts with q̂ − q_default, then q̂̇ (per frame, 65 wide)."""
+    from phygile.gmt.mdp import critic_terms
+
+    ref_cmd, state = _batch(lib, cfg, robot_shift=2)
+    act = torch.randn(4, 29, generator=torch.Generator().manual_seed(3))
+    obs = compute_observations(state, ref_cmd, act, idx, cfg.obs, noise=False)
+    pol = policy_terms(state, ref_cmd, act, idx, cfg.obs, noise=False)
+    crit = critic_terms(state, ref_cmd, act, idx)
+    assert list(pol) == ["command", "anchor_ori", "base_ang_vel", "joint_pos", "joint_vel", "actions"]
+    assert list(crit) == ["command", "anchor_pos", "anchor_ori", "body_pos", "body_ori", "base_lin_vel",
+                          "base_ang_vel", "joint_pos", "joint_vel", "actions"]
+    torch.testing.assert_close(torch.cat(list(pol.values()), -1), obs["policy"])
+    torch.testing.assert_close(torch.cat(list(crit.values()), -1), obs["critic"])
+    assert crit["command"].shape == (4, 8 * 65)
+    frames = obs["policy"][:, :520].reshape(4, 8, 65)
+    torch.testing.assert_close(frames[..., :29], ref_cmd.joint_pos - idx.default_dof)
+    torch.testing.assert_close(frames[..., 29:58], ref_cmd.joint_vel)
+    torch.testing.assert_close(crit["actions"], act)
+    torch.testing.assert_close(crit["joint_pos"], state.joint_pos - idx.default_dof)
+
+
+def test_termination_thresholds_are_strict(lib, cfg, idx) -> None:
+    """Failures fire when an error is *above* its threshold (paper: |Δz| > 0.3 m): exactly on it is alive.
+    Thresholds and offsets are exact binary fractions (float64) so "exactly on" is exact."""
+    from phygile.gmt.config import TerminationConfig
+
+    ref_cmd, state = _batch(lib, cfg)
+    ref = ref_cmd.select(0).map(lambda t: t.double())
+    s = replace(state, **{k: getattr(state, k).double() for k in ("qpos", "qvel", "body_pos", "body_quat",
+                                                                   "body_lin_vel", "body_ang_vel", "contact_force",
+                                                                   "time")})
+    tc = TerminationConfig(root_z_threshold=0.25, ee_z_threshold=0.25)
+    root, ee = idx.root, int(idx.end_effectors[0])
+    for body, reason in ((root, "root_z"), (ee, "ee_z")):
+        for off, fails in ((0.25, False), (0.25 + 2**-20, True)):
+            bp, rp = s.body_pos.clone(), ref.body_pos.clone()
+            rp[:, body, 2], bp[:, body, 2] = 0.5, 0.5 + off
+            terminated, _, reasons = compute_terminations(replace(s, body_pos=bp), replace(ref, body_pos=rp), idx, tc)
+            assert reasons[reason].tolist() == terminated.tolist() == [fails] * 4, (reason, off)

@@ -126,3 +126,106 @@ def test_mirror_whole_sample(robot, rng):
     assert back.captions == s.captions and back.tags == s.tags
     g = np.random.default_rng(0)
     assert maybe_mirror(robot, s, 0.0, g) is s and maybe_mirror(robot, s, 1.0, g).tags == m.tags
+
+
+# ------------------------------------------------------------------- mutation-testing follow-ups (issue #18)
+def test_median_of_tag_frequencies():
+    from phygile.asfo.oversampling import median
+
+    assert median([3.0, 1.0, 2.0]) == 2.0 and median([5.0]) == 5.0 and median([7.0, 1.0, 3.0, 9.0, 2.0]) == 3.0
+    assert median([4.0, 1.0, 3.0, 2.0]) == 2.5 and median([1.0, 3.0, 3.0, 3.0]) == 3.0
+    with pytest.raises(ValueError, match=r"^median of no tag frequencies: no clip has a tag$"):
+        median([])
+    assert asfo({"a": ["x"]}, rho_max=1).rho == {"x": 1}  # ρ_max = 1 is valid (no oversampling)
+    with pytest.raises(ValueError, match="rho_max"):
+        asfo({"a": ["x"]}, rho_max=0)
+
+
+def test_mirrored_captions_keep_their_span_and_the_original_case():
+    caps = [Caption("Kicks with the LEFT leg, then turns Right", 0.5, 2.25)]
+    assert mirror_captions(caps) == [Caption("Kicks with the RIGHT leg, then turns Left", 0.5, 2.25)]
+
+
+def test_mirror_sample_without_features(robot, rng):
+    from phygile.asfo.mirror import Sample, mirror_sample
+
+    clip = random_clip(robot, rng, n=5)
+    m = mirror_sample(robot, Sample(clip, None, [Caption("waves the left hand")], ["wave_left"]))
+    assert m.features is None and m.tags == ["wave_right"] and m.captions[0].text == "waves the right hand"
+
+
+def test_tags_stage_outputs_by_hand(tmp_path):
+    """run_tags on 11 captioned clips (+1 captionless): tags walk ×3, run ×3, wave_right ×3, kick_left ×1, one clip
+    with none. By hand: τ = median(1, 3, 3, 3) = 3; ρ(kick_left) = min(round(3/1), ρ_max = 2) = 2, the others
+    round(3/3) = 1; r = 2 on the kick clip only, p_mir = min(α (r − 1), 1) = 0.5 there (α = 0.5)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    from phygile.asfo.stage import run_tags
+    from phygile.data.motion import write_motions
+
+    texts = (["a person walks forward"] * 3 + ["a man runs quickly"] * 3 + ["a person waves with the right hand"] * 3
+             + ["someone kicks with the left leg", "the man seems happy today", ""])
+    clips = [MotionClip(f"c{i:02d}", 30.0, np.tile([0, 0, 0.79], (31, 1)), np.tile([1.0, 0, 0, 0], (31, 1)),
+                        np.zeros((31, 29)), "test", [Caption(t)] if t else []) for i, t in enumerate(texts)]
+    motions, out, stats, plot = (tmp_path / n for n in ("motions.parquet", "asfo.parquet", "stats.json", "f.csv"))
+    write_motions(motions, clips)
+    summary = run_tags({"backend": "offline", "rho_max": 2, "alpha": 0.5}, motions, out, stats, plot)
+    assert summary == {"clips": 11, "tags": 4, "tau": 3.0, "mirrored_expected": 0.5}
+    table = pq.read_table(out)
+    assert str(table.schema.field("r").type) == "int16" and str(table.schema.field("p_mir").type) == "float"
+    assert str(table.schema.field("tags").type) == "list<element: string>"
+    assert pq.ParquetFile(out).metadata.row_group(0).column(0).compression == "ZSTD"
+    rows = {r["clip_id"]: r for r in table.to_pylist()}
+    assert set(rows) == {f"c{i:02d}" for i in range(11)}  # the captionless clip has no row
+    assert rows["c09"]["tags"] == ["kick_left"] and rows["c10"]["tags"] == []
+    assert {k: (r["r"], r["p_mir"]) for k, r in rows.items() if (r["r"], r["p_mir"]) != (1, 0.0)} == {"c09": (2, 0.5)}
+    assert json.loads(stats.read_text()) == {
+        "tau": 3.0, "rho_max": 2, "alpha": 0.5, "tag_freq": {"kick_left": 1, "run": 3, "walk": 3, "wave_right": 3},
+        "rho": {"kick_left": 2, "run": 1, "walk": 1, "wave_right": 1},
+        "tag_freq_oversampled": {"kick_left": 2, "run": 3, "walk": 3, "wave_right": 3}, "clips_without_tags": 1}
+    # most frequent first (ties in tag order), the oversampled count beside
+    assert plot.read_text().splitlines() == ["tag,before,after", "run,3,3", "walk,3,3", "wave_right,3,3",
+                                             "kick_left,1,2"]
+
+
+def test_asfo_defaults_are_the_papers():
+    """ρ_max = 5, α = 0.25 by default: τ = median(1, 2, 6, 6) = 4 → ρ(rare) = min(4, 5) = 4 … and with
+    τ = median(1, 6, 6) = 6 → ρ(rare) = 5 (capped); p_mir = min(0.25·(r − 1), 1)."""
+    common = {**{f"a{i}": ["a"] for i in range(6)}, **{f"b{i}": ["b"] for i in range(6)}}
+    capped = asfo({"x": ["rare"], **common})
+    assert capped.tau == 6.0 and capped.rho["rare"] == 5 and capped.p_mir["x"] == 1.0
+    res = asfo({"x": ["rare"], "y": ["mid"], "z": ["mid"], **common})
+    assert res.tau == 4.0 and res.rho == {"a": 1, "b": 1, "mid": 2, "rare": 4}
+    assert res.p_mir["y"] == 0.25 and res.p_mir["x"] == 0.75 and res.p_mir["a0"] == 0.0
+
+
+def test_tags_stage_defaults(tmp_path):
+    """Without rho_max / alpha in params the stage uses the paper's 5 and 0.25: walk ×6, run ×6, kick_left ×1 →
+    τ = median(1, 6, 6) = 6, ρ(kick_left) = min(6, 5) = 5, p_mir = min(0.25·4, 1) = 1."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    from phygile.asfo.stage import run_tags
+    from phygile.data.motion import write_motions
+
+    texts = ["a person walks forward"] * 6 + ["a man runs quickly"] * 6 + ["someone kicks with the left leg"]
+    clips = [MotionClip(f"c{i:02d}", 30.0, np.tile([0, 0, 0.79], (31, 1)), np.tile([1.0, 0, 0, 0], (31, 1)),
+                        np.zeros((31, 29)), "test", [Caption(t)]) for i, t in enumerate(texts)]
+    write_motions(tmp_path / "m.parquet", clips)
+    out, stats = tmp_path / "a.parquet", tmp_path / "s.json"
+    run_tags({"backend": "offline"}, tmp_path / "m.parquet", out, stats, tmp_path / "f.csv")
+    rows = {r["clip_id"]: r for r in pq.read_table(out).to_pylist()}
+    assert (rows["c12"]["r"], rows["c12"]["p_mir"]) == (5, 1.0) and (rows["c00"]["r"], rows["c00"]["p_mir"]) == (1, 0)
+    s = json.loads(stats.read_text())
+    assert (s["tau"], s["rho_max"], s["alpha"], s["rho"]["kick_left"]) == (6.0, 5, 0.25, 5)
+    # α = 0.25 where it is not saturated: wave_right ×3 beside walk ×6, run ×6 → τ = 6, ρ = round(6/3) = 2, p_mir 0.25
+    texts = texts[:12] + ["a person waves with the right hand"] * 3
+    clips = [MotionClip(f"c{i:02d}", 30.0, np.tile([0, 0, 0.79], (31, 1)), np.tile([1.0, 0, 0, 0], (31, 1)),
+                        np.zeros((31, 29)), "test", [Caption(t)]) for i, t in enumerate(texts)]
+    write_motions(tmp_path / "m2.parquet", clips)
+    run_tags({"backend": "offline"}, tmp_path / "m2.parquet", out, stats, tmp_path / "f.csv")
+    rows = {r["clip_id"]: r for r in pq.read_table(out).to_pylist()}
+    assert (rows["c13"]["r"], rows["c13"]["p_mir"]) == (2, 0.25)

@@ -11,6 +11,7 @@ from phygile.label.offline import OfflineLabeler
 from phygile.label.taxonomy import SUBDIMENSIONS, compose_level
 
 DATA = Path(__file__).parent / "data" / "human_captions.csv"
+HOLDOUT = Path(__file__).parent / "data" / "human_captions_holdout.csv"
 
 
 @pytest.fixture(scope="module")
@@ -115,11 +116,33 @@ def test_nn_fallback_catches_lexicon_misses(labeler: OfflineLabeler) -> None:
     assert labeler.label("m", ["the man seems happy today"]).rationale.startswith("no recognised action")
 
 
-def test_human_caption_accuracy(labeler: OfflineLabeler) -> None:
-    rows = list(csv.DictReader(DATA.open()))
-    assert len(rows) >= 40
+def _scores(labeler: OfflineLabeler, path: Path) -> tuple[int, float, float, float]:
+    """(n, exact-level, within-±1, primary-action accuracy) of the labeler on a human caption CSV."""
+    rows = list(csv.DictReader(path.open()))
     got = [labeler.label(f"h{i}", [r["text"]]) for i, r in enumerate(rows)]
-    exact = sum(g.level == int(r["level"]) for g, r in zip(got, rows, strict=True)) / len(rows)
-    within = sum(abs(g.level - int(r["level"])) <= 1 for g, r in zip(got, rows, strict=True)) / len(rows)
-    primary = sum(g.primary_action == r["primary_action"] for g, r in zip(got, rows, strict=True)) / len(rows)
-    assert exact >= 0.75 and within >= 0.9 and primary >= 0.75, (exact, within, primary)
+    pairs = list(zip(got, rows, strict=True))
+    exact = sum(g.level == int(r["level"]) for g, r in pairs) / len(rows)
+    within = sum(abs(g.level - int(r["level"])) <= 1 for g, r in pairs) / len(rows)
+    primary = sum(g.primary_action == r["primary_action"] for g, r in pairs) / len(rows)
+    return len(rows), exact, within, primary
+
+
+def test_human_caption_accuracy(labeler: OfflineLabeler) -> None:
+    """Dev set (written alongside the lexicon): the bar is what the labeler achieves on it, 90/90 on all three."""
+    n, exact, within, primary = _scores(labeler, DATA)
+    assert n == 90
+    assert (exact, within, primary) == (1.0, 1.0, 1.0)
+
+
+def test_human_caption_holdout_is_reported(labeler: OfflineLabeler, record_property) -> None:
+    """Held-out captions (written independently, never used for tuning): the score is reported, not tuned on.
+
+    Measured 2026-12-15: exact 47/47 = 1.0, within ±1 47/47 = 1.0, primary action 45/47 = 0.957 (both misses
+    name a walk whose caption also turns: labelled ``circle`` / ``turn``). The floors sit slightly below, so a
+    regression of two or more captions fails; a lexicon change must not be fitted to this file.
+    """
+    n, exact, within, primary = _scores(labeler, HOLDOUT)
+    record_property("holdout_scores", {"n": n, "exact": exact, "within1": within, "primary": primary})
+    print(f"holdout (n={n}): exact {exact:.3f}, within-1 {within:.3f}, primary {primary:.3f}")
+    assert n == 47
+    assert exact >= 0.95 and within >= 0.97 and primary >= 0.93, (exact, within, primary)
