@@ -35,6 +35,7 @@ stages:
       - phygile/core/__init__.py
       - phygile/core/io.py
       - phygile/core/params.py
+      - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
@@ -61,6 +62,7 @@ stages:
       - phygile/core/__init__.py
       - phygile/core/io.py
       - phygile/core/params.py
+      - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/data/__init__.py
       - phygile/data/motion.py
@@ -409,6 +411,7 @@ stages:
       - phygile/core/checkpoint.py
       - phygile/core/io.py
       - phygile/core/params.py
+      - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/data/__init__.py
       - phygile/data/captions.py

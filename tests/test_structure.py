@@ -129,6 +129,8 @@ def test_check_params_covers_every_section(capsys):
     ({"tags": {"rho_max": "5"}}, "params tags.rho_max: expected an integer"),
     ({"label": {"llm": {"timeout": 3}}}, "params label.llm.timeout: unknown key (did you mean 'timeout_s'?)"),
     ({"gmt": {"rewards": {"sigma_body_pos": "0.3"}}}, "params gmt.rewards.sigma_body_pos"),
+    ({"features": {"fps": 0}}, "params features.fps"),
+    ({"train_gmt": {"action_origin": "ref"}}, "params train_gmt.action_origin: must be one of"),
 ])
 def test_check_params_names_the_dotted_key(tmp_path, capsys, edit, message):
     from phygile.cli import main

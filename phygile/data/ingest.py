@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from phygile.core.params import ParamsError, bounded
 from phygile.core.params import validate as validate_params
+from phygile.core.progress import progress as progress_bar
 from phygile.core.rotations import quat_slerp
 from phygile.data.captions import CaptionIndex, read_captions
 from phygile.data.errors import FormatError
@@ -94,6 +94,8 @@ class IngestConfig:
             raise KeyError("params ingest.joint_limit_policy must be 'clamp' or 'reject'")
         if "root_height_range" in p:
             p["root_height_range"] = tuple(p["root_height_range"])
+        if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps) or fps <= 0:
+            raise ParamsError(f"params features.fps: the common frame rate must be a positive number, got {fps!r}")
         cfg = cls(sources=sources, fps=float(fps), **p)
         if cfg.joint_limit_clamp_max < cfg.joint_limit_margin:
             raise ParamsError(f"params ingest.joint_limit_clamp_max: must be >= joint_limit_margin "
@@ -428,7 +430,7 @@ def ingest(cfg: IngestConfig, robot: G1, progress: bool = True) -> IngestResult:
         n_ok = 0
         if not files:
             rejected.append({"file": src.path, "where": "", "reason": "no files match this source (missing or empty)"})
-        for f in tqdm(files, desc=f"ingest {src.path}", disable=not progress, leave=False):
+        for f in progress_bar(files, desc=f"ingest {src.path}", unit="file", disable=not progress):
             try:
                 clip, duration, fps = load_clip(f, src, cfg, robot, seen, warnings)
             except FormatError as e:

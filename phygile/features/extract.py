@@ -38,7 +38,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from phygile.core.params import from_params
+from phygile.core.params import bounded, from_params
 from phygile.core.rotations import quat_conj, quat_log, quat_mul, quat_rotate, quat_yaw, yaw_quat
 from phygile.data.motion import MotionClip
 from phygile.features import layout as L
@@ -50,10 +50,10 @@ from phygile.robot.kinematics import surface_points
 class FeatureConfig:
     """Feature params (``params.yaml: features``). Thresholds in metres and m/s."""
 
-    fps: float = 30.0
-    foot_height: float = 0.05
-    foot_speed: float = 0.01
-    hand_height: float = 0.10
+    fps: float = bounded(30.0, gt=0)
+    foot_height: float = bounded(0.05, gt=0)
+    foot_speed: float = bounded(0.01, gt=0)
+    hand_height: float = bounded(0.10, gt=0)
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> FeatureConfig:

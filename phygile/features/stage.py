@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
+from phygile.core.progress import progress
 from phygile.data.motion import read_motions
 from phygile.features.dataset import assign_split, write_feature_dataset
 from phygile.features.extract import FeatureConfig, extract_features
@@ -23,7 +23,7 @@ def run_features(p: dict[str, Any], robot: G1, motions: Path, out_dir: Path, sta
     clips = read_motions(motions)
     feats: dict[str, np.ndarray] = {}
     meta: dict[str, dict[str, Any]] = {}
-    for clip in tqdm(clips, desc="features"):
+    for clip in progress(clips, desc="features", unit="clip"):
         if abs(clip.fps - cfg.fps) > 1e-6:
             raise ValueError(f"{motions}: clip {clip.clip_id} is at {clip.fps} fps, features.fps is {cfg.fps}: "
                              "rerun ingest (it resamples to features.fps)")
