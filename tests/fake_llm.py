@@ -118,3 +118,13 @@ def serve() -> Iterator[FakeLLM]:
     finally:
         httpd.shutdown()
         httpd.server_close()
+
+
+PROXY_VARS = ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY", "all_proxy", "ALL_PROXY")
+
+
+def isolate_env(monkeypatch, key_env: str, secret: str) -> None:
+    """No proxy between the client and the loopback fake server; the test key in ``key_env``."""
+    for name in PROXY_VARS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv(key_env, secret)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from fake_llm import FakeLLM, Reply, label, serve
+from fake_llm import FakeLLM, Reply, isolate_env, label, serve
 
 from phygile.data.motion import Caption, MotionClip, write_motions
 from phygile.label.backends import LLMFallbackError, make_backend
@@ -29,9 +29,7 @@ CAPTIONS = [f"a person walks forward {i}" for i in range(10)]
 
 @pytest.fixture(autouse=True)
 def _env(monkeypatch: pytest.MonkeyPatch) -> None:
-    for name in ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv(KEY_ENV, SECRET)
+    isolate_env(monkeypatch, KEY_ENV, SECRET)
 
 
 @pytest.fixture

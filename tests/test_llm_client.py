@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fake_llm import FakeLLM, Reply, label, serve
+from fake_llm import FakeLLM, Reply, isolate_env, label, serve
 
 from phygile.label.llm import ChatClient, ChatConfig, LLMReplyError, LLMRequestError
 from phygile.label.schema import extract_json, validate
@@ -24,9 +24,7 @@ MESSAGES = [{"role": "system", "content": "Label motion difficulty."}, {"role": 
 
 @pytest.fixture(autouse=True)
 def _no_proxy(monkeypatch: pytest.MonkeyPatch) -> None:
-    for name in ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv(KEY_ENV, SECRET)
+    isolate_env(monkeypatch, KEY_ENV, SECRET)
 
 
 @pytest.fixture
