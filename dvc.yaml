@@ -181,6 +181,7 @@ stages:
         - phygile/gen/denoiser.py
         - phygile/gen/sampler.py
         - phygile/gen/schedule.py
+        - phygile/gen/sides.py
         - phygile/gen/text.py
         - phygile/gen/tpmoe.py
         - phygile/gen/train.py
@@ -272,6 +273,7 @@ stages:
       - phygile/data/mirror.py
       - phygile/data/motion.py
       - phygile/eval/__init__.py
+      - phygile/eval/checks.py
       - phygile/eval/evaluator.py
       - phygile/eval/generation.py
       - phygile/eval/metrics.py

@@ -102,6 +102,7 @@ train_diffusion:          # the generator at the paper's size (appendix "Motion 
   max_frames: 196         # training windows (HumanML3D convention)
   min_frames: 16
   mirror: true            # ASFO rarity-dependent mirroring (p_mir from the tags stage)
+  side_canonical: true    # right-only captions trained as their left mirror; prompts mirrored back (docs/generator.md)
   ckpt_every: 5000
   log_every: 100
   val_every: 2000
@@ -164,6 +165,8 @@ eval_generation:
   mm_samples: 30
   batch_size: 64
   threads: 16
+  check_frames: 90        # length of the side-accuracy / action-check samples (3 s at 30 fps)
+  side_ablation: true     # also side accuracy with side canonicalization off at inference (ablation row)
 
 gmt:                      # the tracking MDP (paper, GMT appendix); same values in params.paper.yaml
   root_body: pelvis

@@ -99,6 +99,7 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
   max_frames: 90          # training windows: 3 s at 30 fps
   min_frames: 16
   mirror: true            # ASFO rarity-dependent mirroring (p_mir from the tags stage)
+  side_canonical: true    # right-only captions trained as their left mirror; prompts mirrored back (docs/generator.md)
   ckpt_every: 200
   log_every: 20
   val_every: 100
@@ -161,6 +162,8 @@ eval_generation:
   mm_samples: 10
   batch_size: 64
   threads: 2
+  check_frames: 90        # length of the side-accuracy / action-check samples (3 s at 30 fps)
+  side_ablation: true     # also side accuracy with side canonicalization off at inference (ablation row)
 
 gmt:                      # the tracking MDP (paper, GMT appendix); same values in params.paper.yaml
   root_body: pelvis

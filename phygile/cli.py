@@ -45,7 +45,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     feats = t2m.generate([args.text], length, negative=args.negative, guidance=args.guidance,
                          steps=None if args.steps == 0 else args.steps, seed=args.seed)[0]
     robot = _robot(params)
-    clip = t2m.to_clip(robot, feats, Path(args.out).stem, args.text)
+    clip = t2m.to_clip(robot, feats, Path(args.out).stem, args.text, contact=not args.raw)
     out = resample(clip, args.fps)
     write_mjlab_csv(args.out, out)
     with atomic_path(Path(args.out).with_suffix(".npz")) as tmp:
@@ -193,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=float, default=50.0, help="frame rate of the written CSV")
     s.add_argument("--out", required=True, help="mjlab 36-column CSV path")
     s.add_argument("--render", default=None, help="also render to .gif (or .mp4 with imageio-ffmpeg)")
+    s.add_argument("--raw", action="store_true",
+                   help="write the raw features inverse (no floor alignment / stance-foot clean-up)")
     s.set_defaults(func=cmd_generate)
 
     s = sub.add_parser("eval-tracking", help="tracking table (MPJPE / MPJAE / MPJVE / success) + MCAP rollouts")

@@ -156,6 +156,12 @@ def test_generate_command_writes_robot_motion(run_dir, tmp_path):
     np.testing.assert_allclose(np.linalg.norm(rows[:, 3:7], axis=1), 1.0, atol=1e-6)  # xyzw unit quaternions
     npz = np.load(out.with_suffix(".npz"))
     assert npz["features"].shape == (31, 262) and float(npz["fps"]) == 30.0
+    raw = tmp_path / "raw.csv"
+    assert main(["--params", str(run_dir / "params.yaml"), "generate", "a person waves the right hand", "--model",
+                 str(tmp_path / "gen"), "--seconds", "1.0", "--steps", "3", "--negative", "no walking", "--fps", "50", "--raw",
+                 "--out", str(raw)]) == 0
+    raw_rows = np.loadtxt(raw, delimiter=",")
+    assert np.allclose(raw_rows[:, 3:], rows[:, 3:], atol=1e-6)  # post-processing moves the root position only
 
 
 def test_eval_generation_table(run_dir, tmp_path):
@@ -164,7 +170,8 @@ def test_eval_generation_table(run_dir, tmp_path):
     params["evaluator"].update(steps=4, batch_size=4, warmup_steps=1, min_frames=20, ckpt_every=2, log_every=2,
                                eval_repeats=1, dvclive=False)
     params["evaluator"]["model"].update(d_model=32, n_layers=1, n_heads=2, ff_dim=32, d_emb=16, max_frames=60)
-    params["eval_generation"].update(seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10)
+    params["eval_generation"].update(seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10,
+                                     check_frames=16)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(tmp_path / "params.yaml")]
     assert run_stage("train_evaluator", *p, "--motions", str(run_dir / "motions.parquet"), "--features",
@@ -180,8 +187,14 @@ def test_eval_generation_table(run_dir, tmp_path):
     assert ours["fid"]["n"] == 2 and "multimodality" in ours and "multimodality" not in gt
     assert gt["fid"]["mean"] < ours["fid"]["mean"]  # an untrained generator is far from the data
     assert 0.0 <= ours["r_precision_top3"]["mean"] <= 1.0 and ours["penetration_mm"]["mean"] >= 0
+    assert ours["post_penetration_mm"]["mean"] < 1e-6  # floor-aligned output never goes below the floor
+    sides = res["side_accuracy"]
+    assert set(sides) == {"ours", "ours/no_side_canonical"}  # the ablation row of a side-canonical model
+    assert sides["ours"]["samples"] == 2 * res["protocol"]["side_prompts"] and 0 <= sides["ours"]["all"] <= 1
+    assert set(res["action_checks"]["ours"]) == {"jump", "squat", "walk", "turn_left", "turn_right"}
     md = (tmp_path / "g.md").read_text()
     assert "| Ours |" in md and "| GT (test set) |" in md and "FID" in md
+    assert "Side accuracy" in md and "w/o side canonicalization (inference)" in md and "Action checks" in md
 
 
 def test_gmt_stages_through_the_cli(run_dir, tmp_path):

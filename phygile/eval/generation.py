@@ -13,7 +13,14 @@ frame 0. Rows:
 FID, R-precision top-1/2/3 (batches of 32), MM-Dist, Diversity (``diversity_pairs`` pairs) and the physical
 metrics (penetration / floating / skating from FK of the motion recovered by the features inverse) are
 reported as mean ± std over the seeds; MultiModality (``mm_texts`` captions × ``mm_samples`` samples,
-10 pairs each) once per model.
+10 pairs each) once per model. The physical metrics are given twice: **raw** (the features inverse) and
+**post-processed** (floor-aligned, stance-foot sliding removed: :mod:`phygile.gen.contact`, what
+``phygile generate`` writes).
+
+Text fidelity, on fixed prompt sets (:mod:`phygile.eval.checks`), ``seeds`` seeds of ``check_frames``
+frames each: **side accuracy** per effector kind (for a model trained with side canonicalization also with
+it switched off at inference: the ablation row), and the **action checks** (jump flight, squat depth and
+return, walk displacement, turn angle) on the post-processed motion.
 """
 
 from __future__ import annotations
@@ -28,10 +35,12 @@ import torch
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress as progress_bar
 from phygile.data.motion import read_captions_only
+from phygile.eval.checks import ACTION_PROMPTS, SIDE_PROMPTS, action_pass, action_values, side_correct
 from phygile.eval.evaluator import Evaluator
 from phygile.eval.metrics import diversity, fid, mean_std, mm_dist, multimodality, physical_metrics, r_precision
 from phygile.eval.representation import representation_from_features, representation_to_qpos
 from phygile.features.dataset import load_split
+from phygile.gen.contact import make_contact_consistent
 from phygile.gen.inference import TextToMotion
 from phygile.robot.g1 import G1
 
@@ -49,6 +58,8 @@ class EvalGenConfig:
     mm_samples: int = bounded(10, ge=2)  # paper protocol: 30
     batch_size: int = bounded(64, ge=1)
     threads: int = bounded(2, ge=1)
+    check_frames: int = bounded(90, ge=16)  # length of the side / action check samples
+    side_ablation: bool = True  # also score side accuracy with side canonicalization off at inference
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> EvalGenConfig:
@@ -75,15 +86,49 @@ def load_test_pairs(features_dir: Path, motions: Path, min_frames: int) -> list[
     return pairs
 
 
-def _row(robot: G1, ev: Evaluator, reps: list[np.ndarray], texts: list[str], ref: np.ndarray, fps: float,
-         cfg: EvalGenConfig, rng: np.random.Generator) -> dict[str, float]:
+def _row(robot: G1, ev: Evaluator, reps: list[np.ndarray], feats: list[np.ndarray], texts: list[str],
+         ref: np.ndarray, fps: float, cfg: EvalGenConfig, rng: np.random.Generator) -> dict[str, float]:
     m = ev.embed_motion(reps)
     t = ev.embed_text(texts)
     rp = r_precision(t, m, batch=min(cfg.r_batch, len(reps)), rng=rng)
-    phys = physical_metrics(robot, [representation_to_qpos(r) for r in reps], fps)
+    raw = [representation_to_qpos(r) for r in reps]
+    phys = physical_metrics(robot, raw, fps)
+    post = physical_metrics(robot, [make_contact_consistent(robot, q, f).qpos for q, f in zip(raw, feats, strict=True)],
+                            fps)
     return {"fid": fid(ref, m), **{f"r_precision_{k}": v for k, v in rp.items()}, "mm_dist": mm_dist(t, m),
             "diversity": diversity(m, n_pairs=cfg.diversity_pairs, rng=rng),
-            **{k: v for k, v in phys.items() if k != "num_clips"}}
+            **{k: v for k, v in phys.items() if k != "num_clips"},
+            **{f"post_{k}": v for k, v in post.items() if k != "num_clips"}}
+
+
+def side_accuracy(robot: G1, gen: TextToMotion, cfg: EvalGenConfig, side_canonical: bool | None = None
+                  ) -> dict[str, float]:
+    """Share of side prompts (:data:`SIDE_PROMPTS` × ``seeds``) whose named limb/direction wins, per kind."""
+    hits: dict[str, list[bool]] = {}
+    texts = [p.text for p in SIDE_PROMPTS]
+    for seed in range(cfg.seeds):
+        feats = gen.generate(texts, cfg.check_frames, guidance=cfg.guidance, steps=cfg.steps, seed=20_000 + seed,
+                             batch_size=cfg.batch_size, side_canonical=side_canonical)
+        for p, f in zip(SIDE_PROMPTS, feats, strict=True):
+            hits.setdefault(p.kind, []).append(side_correct(robot, gen.to_clip(robot, f, "side").qpos, p))
+    out = {kind: float(np.mean(v)) for kind, v in hits.items()}
+    out["all"] = float(np.mean([x for v in hits.values() for x in v]))
+    out["samples"] = sum(len(v) for v in hits.values())
+    return out
+
+
+def action_checks(robot: G1, gen: TextToMotion, cfg: EvalGenConfig) -> dict[str, dict[str, float]]:
+    """Per action family: pass rate and mean figures over its prompts × ``seeds`` (post-processed motion)."""
+    texts = [t for _, t in ACTION_PROMPTS]
+    per: dict[str, list[dict[str, float]]] = {}
+    for seed in range(cfg.seeds):
+        feats = gen.generate(texts, cfg.check_frames, guidance=cfg.guidance, steps=cfg.steps, seed=30_000 + seed,
+                             batch_size=cfg.batch_size)
+        for (family, _), f in zip(ACTION_PROMPTS, feats, strict=True):
+            v = action_values(robot, gen.to_clip(robot, f, "action").qpos, gen.fps)
+            per.setdefault(family, []).append({**v, "pass": float(action_pass(family, v))})
+    return {fam: {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"samples": len(rows)}
+            for fam, rows in per.items()}
 
 
 def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, models: dict[str, Path],
@@ -101,18 +146,19 @@ def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, mod
     runs: dict[str, list[dict[str, float]]] = {"GT": [], **{n: [] for n in gens}}
     for seed in progress_bar(range(cfg.seeds), desc="eval_generation", unit="seed", disable=not progress):
         rng = np.random.default_rng(seed)
-        texts, gt, lengths = [], [], []
+        texts, gt, gt_feats, lengths = [], [], [], []
         for p in pairs:
             length = min(len(p.feats), cfg.max_frames)
             start = int(rng.integers(0, len(p.feats) - length + 1))
             texts.append(p.captions[int(rng.integers(len(p.captions)))])
             gt.append(rep(p.feats[start : start + length]))
+            gt_feats.append(p.feats[start : start + length])
             lengths.append(length)
-        runs["GT"].append(_row(robot, ev, gt, texts, ref, fps, cfg, np.random.default_rng([seed, 1])))
+        runs["GT"].append(_row(robot, ev, gt, gt_feats, texts, ref, fps, cfg, np.random.default_rng([seed, 1])))
         for name, g in gens.items():
             feats = g.generate(texts, lengths, guidance=cfg.guidance, steps=cfg.steps, seed=seed,
                                batch_size=cfg.batch_size)
-            runs[name].append(_row(robot, ev, [rep(f) for f in feats], texts, ref, fps, cfg,
+            runs[name].append(_row(robot, ev, [rep(f) for f in feats], feats, texts, ref, fps, cfg,
                                    np.random.default_rng([seed, 1])))
     table = {name: mean_std(rows) for name, rows in runs.items()}
     mm_rng = np.random.default_rng(1234)
@@ -126,26 +172,70 @@ def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, mod
             groups.append(ev.embed_motion([rep(f) for f in feats]))
         table[name]["multimodality"] = {"mean": multimodality(groups, rng=np.random.default_rng(7)), "std": 0.0,
                                         "n": 1}
-    return {"protocol": {"test_pairs": len(pairs), "fps": fps, **cfg.__dict__}, "rows": table}
+    sides: dict[str, dict[str, float]] = {}
+    actions: dict[str, dict[str, dict[str, float]]] = {}
+    for name, g in progress_bar(gens.items(), desc="text checks", unit="model", disable=not progress):
+        sides[name] = side_accuracy(robot, g, cfg)
+        if cfg.side_ablation and g.side_canonical:
+            sides[f"{name}/no_side_canonical"] = side_accuracy(robot, g, cfg, side_canonical=False)
+        actions[name] = action_checks(robot, g, cfg)
+    return {"protocol": {"test_pairs": len(pairs), "fps": fps, **cfg.__dict__,
+                         "side_prompts": len(SIDE_PROMPTS), "action_prompts": len(ACTION_PROMPTS)},
+            "rows": table, "side_accuracy": sides, "action_checks": actions}
 
 
 COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
            ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
            ("multimodality", "MModality ↑"), ("penetration_mm", "Penetration (mm) ↓"),
            ("floating_mm", "Floating (mm) ↓"), ("skating_ratio", "Skating ↓"))
+PHYS_COLUMNS = (("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
+                ("skating_ratio", "Skating ↓"))
+SIDE_KINDS = ("hand", "foot", "knee", "turn", "lateral", "all")
+ACTION_COLUMNS = (("jump", "flight_s", "Jump: flight (s)"), ("squat", "squat_depth_m", "Squat: depth (m)"),
+                  ("squat", "squat_return", "Squat: return"), ("walk", "walk_m", "Walk: forward (m)"),
+                  ("turn_left", "turn_deg", "Turn left (°)"), ("turn_right", "turn_deg", "Turn right (°)"))
+
+
+def _cell(v: dict[str, float] | None) -> str:
+    if v is None:
+        return "–"
+    return f"{v['mean']:.3f} ± {v['std']:.3f}" if v.get("n", 0) > 1 else f"{v['mean']:.3f}"
 
 
 def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
-    """The paper's generation table layout (mean ± std over seeds)."""
+    """The paper's generation table layout (mean ± std over seeds), then physics raw vs post-processed,
+    side accuracy and the action checks."""
     head = "| Method | " + " | ".join(c for _, c in COLUMNS) + " |"
     lines = [head, "|" + "---|" * (len(COLUMNS) + 1)]
     for name, row in result["rows"].items():
-        cells = []
-        for key, _ in COLUMNS:
-            v = row.get(key)
-            cells.append("–" if v is None else f"{v['mean']:.3f} ± {v['std']:.3f}" if v.get("n", 0) > 1
-                         else f"{v['mean']:.3f}")
+        lines.append(f"| {labels.get(name, name)} | " + " | ".join(_cell(row.get(k)) for k, _ in COLUMNS) + " |")
+    lines += ["", "Physical metrics, raw (features inverse) vs post-processed (floor-aligned, stance-foot sliding "
+              "removed; what `phygile generate` writes):", "",
+              "| Method | " + " | ".join(f"{c} raw | {c} post" for _, c in PHYS_COLUMNS) + " |",
+              "|" + "---|" * (2 * len(PHYS_COLUMNS) + 1)]
+    for name, row in result["rows"].items():
+        cells = [c for k, _ in PHYS_COLUMNS for c in (_cell(row.get(k)), _cell(row.get(f"post_{k}")))]
         lines.append(f"| {labels.get(name, name)} | " + " | ".join(cells) + " |")
+    sides = result.get("side_accuracy", {})
+    if sides:
+        lines += ["", "Side accuracy (named limb / direction wins; fixed prompt set × seeds):", "",
+                  "| Method | " + " | ".join(SIDE_KINDS) + " |", "|" + "---|" * (len(SIDE_KINDS) + 1)]
+        for name, row in sides.items():
+            base, _, variant = name.partition("/")
+            label = labels.get(base, base) + (" w/o side canonicalization (inference)" if variant else "")
+            lines.append(f"| {label} | " + " | ".join(f"{row[k]:.2f}" if k in row else "–" for k in SIDE_KINDS)
+                         + " |")
+    actions = result.get("action_checks", {})
+    if actions:
+        fams = sorted({f for f, _, _ in ACTION_COLUMNS}, key=[f for f, _, _ in ACTION_COLUMNS].index)
+        lines += ["", "Action checks (post-processed motion; pass rate, then mean figure):", "",
+                  "| Method | " + " | ".join(f"{f} pass" for f in fams) + " | "
+                  + " | ".join(c for _, _, c in ACTION_COLUMNS) + " |",
+                  "|" + "---|" * (len(fams) + len(ACTION_COLUMNS) + 1)]
+        for name, row in actions.items():
+            cells = [f"{row[f]['pass']:.2f}" if f in row else "–" for f in fams]
+            cells += [f"{row[f][k]:.2f}" if f in row else "–" for f, k, _ in ACTION_COLUMNS]
+            lines.append(f"| {labels.get(name, name)} | " + " | ".join(cells) + " |")
     p = result["protocol"]
     lines.append("")
     lines.append(f"{p['test_pairs']} test pairs, {p['seeds']} generation seeds, DDIM {p['steps']} steps, "

@@ -5,8 +5,10 @@ ASFO multiplier r_j; one of its captions is drawn uniformly; a random window of 
 frames is cropped; with probability p_mir the whole sample is mirrored (features via
 :func:`phygile.features.mirror.mirror_features`, caption via :func:`phygile.asfo.mirror.mirror_text`).
 Features are mirrored *before* block-wise normalization (the stats are not mirror-symmetric).
-Levels excluded by the ``label`` stage (11–12 by default) are left out. Caption token embeddings of the
-frozen encoder are computed once for every distinct (and mirrored) caption.
+Levels excluded by the ``label`` stage (11–12 by default) are left out. With ``side_canonical`` the drawn
+caption is then put in its canonical side form (:mod:`phygile.gen.sides`: a right-only caption and its
+motion are both mirrored to the left). Caption token embeddings of the frozen encoder are computed once
+for every distinct (mirrored, canonical) caption.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from phygile.data.motion import read_captions_only
 from phygile.features.dataset import load_split
 from phygile.features.mirror import mirror_features
 from phygile.features.stats import FeatureStats
+from phygile.gen.sides import canonical
 
 
 @dataclass
@@ -31,8 +34,8 @@ class ClipEntry:
     clip_id: str
     offset: int
     length: int
-    captions: list[int]  # indices into the text table
-    mirrored_captions: list[int]
+    captions: list[tuple[int, bool]]  # (index into the text table, motion mirrored by side canonicalization)
+    mirrored_captions: list[tuple[int, bool]]  # the same for the ASFO-mirrored sample
     weight: float  # r_j
     p_mir: float
 
@@ -75,12 +78,26 @@ def _excluded(path: Path | None) -> set[str]:
     return {c for c, e in zip(t["clip_id"], t["excluded"], strict=True) if e}
 
 
+def caption_pools(captions: list[str], mirrored_too: bool, side_canonical: bool
+                  ) -> tuple[list[tuple[str, bool]], list[tuple[str, bool]]]:
+    """(caption, flip) pools of a clip: as recorded, and (if ``mirrored_too``) of its ASFO mirror.
+
+    ``flip`` says the drawn caption's canonical side form (:func:`phygile.gen.sides.canonical`) needs the
+    motion mirrored once more; without ``side_canonical`` every flip is False.
+    """
+    def canon(text: str) -> tuple[str, bool]:
+        return canonical(text) if side_canonical else (text, False)
+
+    mirrored = [canon(mirror_text(c)) for c in captions] if mirrored_too else []
+    return [canon(c) for c in captions], mirrored
+
+
 class MotionTextData:
     """One split of the feature dataset joined with captions, ASFO weights and exclusions."""
 
     def __init__(self, features_dir: Path, split: str, motions: Path, stats: FeatureStats, encoder: TextEncoder,
                  asfo: Path | None = None, difficulty: Path | None = None, min_frames: int = 16,
-                 mirror: bool = True) -> None:
+                 mirror: bool = True, side_canonical: bool = False) -> None:
         self.frames, index = load_split(features_dir, split)
         self.stats = stats
         caps = dict(read_captions_only(motions))
@@ -94,15 +111,15 @@ class MotionTextData:
                 continue
             w, p = weights.get(r.clip_id, (1.0, 0.0))
             p = p if mirror else 0.0
-            mcs = [mirror_text(c) for c in cs] if p > 0 else []
-            for t in cs + mcs:
+            cs, mcs = caption_pools(cs, p > 0, side_canonical)
+            for t, _ in cs + mcs:
                 texts.setdefault(t, None)
             rows.append((r.clip_id, int(r.offset), int(r.num_frames), cs, mcs, w, p))
         if not rows:
             raise ValueError(f"{features_dir}/{split}: no usable clip (captions, length ≥ {min_frames}, not excluded)")
         self.text = TextTable(encoder, list(texts))
         ix = self.text.index
-        self.clips = [ClipEntry(c, o, n, [ix[t] for t in cs], [ix[t] for t in mcs], w, p)
+        self.clips = [ClipEntry(c, o, n, [(ix[t], f) for t, f in cs], [(ix[t], f) for t, f in mcs], w, p)
                       for c, o, n, cs, mcs, w, p in rows]
         w = np.array([c.weight for c in self.clips])
         self.prob = w / w.sum()
@@ -125,7 +142,9 @@ class MotionTextData:
             start = int(rng.integers(0, c.length - length + 1))
             mirrored = bool(c.p_mir > 0 and rng.random() < c.p_mir)
             pool = c.mirrored_captions if mirrored else c.captions
-            text_ids.append(pool[int(rng.integers(len(pool)))])
+            text_id, flip = pool[int(rng.integers(len(pool)))]
+            mirrored ^= flip
+            text_ids.append(text_id)
             xs.append(self.window(c, start, length, mirrored))
             lengths.append(length)
         t = max(lengths)

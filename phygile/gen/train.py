@@ -42,6 +42,7 @@ class TrainConfig:
     max_frames: int = bounded(120, ge=2)  # 4 s at 30 fps
     min_frames: int = bounded(16, ge=2)
     mirror: bool = True  # ASFO rarity mirroring
+    side_canonical: bool = True  # right-only captions trained as their left mirror (phygile.gen.sides)
     ckpt_every: int = bounded(500, ge=1)
     log_every: int = bounded(50, ge=1)
     val_every: int = bounded(500, ge=1)
@@ -92,10 +93,10 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if encoder.dim != gcfg.enc_dim:
         raise ValueError(f"text encoder hidden size {encoder.dim} != train_diffusion.model.enc_dim {gcfg.enc_dim}")
     data = MotionTextData(paths.features, "train", paths.motions, stats, encoder, paths.asfo, paths.difficulty,
-                          tcfg.min_frames, tcfg.mirror)
+                          tcfg.min_frames, tcfg.mirror, tcfg.side_canonical)
     try:
         val = MotionTextData(paths.features, "val", paths.motions, stats, encoder, None, paths.difficulty,
-                             tcfg.min_frames, mirror=False)
+                             tcfg.min_frames, mirror=False, side_canonical=tcfg.side_canonical)
         val_batch = val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
     except ValueError:
         val_batch = None

@@ -1,0 +1,120 @@
+"""Contact-consistent output: floor alignment and stance-foot clean-up of a generated G1 motion.
+
+The features inverse (:func:`phygile.features.inverse.features_to_motion`) takes the root height straight
+from the root-height channel and integrates the root's horizontal path from the predicted velocities, so a
+generated motion can sink into the floor and its stance feet can slide. Both are fixed here from the
+motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Motion Representation"):
+
+* **stance** per side: either of the side's two contact channels > 0.5, cleaned of one-frame flicker
+  (a 3-frame majority filter);
+* **floor alignment**: in a frame with a stance foot, the root is shifted vertically so that the lowest
+  collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
+  interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
+  the floor in any frame (the shift is raised where it would be);
+* **stance-foot sliding**: the root's horizontal displacement per frame is corrected by the mean horizontal
+  displacement of the sole points of the feet in stance in both frames, so a stance foot stays where it
+  landed (the root path is re-integrated from the feet, the way a walking body actually moves).
+
+Pure numpy over one clip; FK by MuJoCo (:func:`phygile.robot.kinematics.forward_kinematics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from phygile.features.layout import SLICES
+from phygile.robot.floor import FOOT_BODIES, sole_points
+from phygile.robot.g1 import G1
+from phygile.robot.kinematics import forward_kinematics, surface_points
+
+
+@dataclass(frozen=True)
+class ContactResult:
+    """Post-processed ``qpos`` (T, 36) and what was done to it."""
+
+    qpos: np.ndarray
+    stance: np.ndarray  # (T, 2) bool, left / right
+    height_shift: np.ndarray  # (T,) m added to the root height
+    slide_removed_m: float  # total horizontal stance-foot travel removed from the root path
+
+
+def stance_from_features(feats: np.ndarray, threshold: float = 0.5) -> np.ndarray:
+    """(T, 2) bool left/right stance from the four foot-contact channels, one-frame flicker removed."""
+    c = np.asarray(feats)[:, SLICES["foot_contact"]] > threshold  # L pitch, L roll, R pitch, R roll
+    side = np.stack([c[:, 0] | c[:, 1], c[:, 2] | c[:, 3]], axis=1)
+    if len(side) < 3:
+        return side
+    padded = np.concatenate([side[:1], side, side[-1:]]).astype(int)
+    return (padded[:-2] + padded[1:-1] + padded[2:]) >= 2
+
+
+def _foot_geom_points(robot: G1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Collision surface points (geom ids, local points) of each foot's subtree, left then right."""
+    gid, local = surface_points(robot)
+    m = robot.model
+    out = []
+    for name in FOOT_BODIES:
+        body = robot.body_id(name)
+        sel = m.geom_bodyid[gid] == body
+        out.append((gid[sel], local[sel]))
+    return out
+
+
+def _lowest(robot: G1, kin, points: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    import mujoco
+
+    gid, local = points
+    z = kin.geom_xpos[:, gid, 2] + (kin.geom_xmat[:, gid, 2, :] * local).sum(-1)
+    radius = np.where(robot.model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_SPHERE, robot.model.geom_size[gid, 0], 0.0)
+    return np.min(z - radius, axis=1)
+
+
+def _interpolate(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` over frames where ``known`` is False (held at the ends)."""
+    t = np.arange(len(values))
+    if not known.any():
+        return values.copy()
+    return np.interp(t, t[known], values[known])
+
+
+def align_to_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Root height shifted so the lowest stance foot touches z = 0 (see module docstring); (qpos, shift)."""
+    qpos = np.array(qpos, dtype=np.float64)
+    kin = forward_kinematics(robot, qpos, with_geoms=True)
+    feet = np.stack([_lowest(robot, kin, p) for p in _foot_geom_points(robot)], axis=1)  # (T, 2)
+    body_low = _lowest(robot, kin, surface_points(robot))
+    in_stance = stance.any(axis=1)
+    stance_low = np.where(stance, feet, np.inf).min(axis=1)
+    shift = _interpolate(np.where(in_stance, -stance_low, 0.0), in_stance)
+    if not in_stance.any():  # no contact predicted at all: rest the lowest point on the floor
+        shift = -body_low
+    shift = np.maximum(shift, -body_low)  # nothing below the floor
+    qpos[:, 2] += shift
+    return qpos, shift
+
+
+def remove_foot_sliding(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, float]:
+    """Root xy re-integrated so that feet in stance in two consecutive frames do not move horizontally."""
+    qpos = np.array(qpos, dtype=np.float64)
+    if len(qpos) < 2:
+        return qpos, 0.0
+    kin = forward_kinematics(robot, qpos)
+    soles = sole_points(robot, kin.xpos, kin.xmat)[..., :2]  # (T, 2, 2)
+    held = stance[1:] & stance[:-1]  # (T-1, 2)
+    slide = np.diff(soles, axis=0)  # (T-1, 2 feet, xy)
+    n = held.sum(axis=1, keepdims=True)
+    correction = np.where(n > 0, (slide * held[..., None]).sum(axis=1) / np.maximum(n, 1), 0.0)  # (T-1, xy)
+    qpos[1:, :2] -= np.cumsum(correction, axis=0)
+    return qpos, float(np.linalg.norm(correction, axis=1).sum())
+
+
+def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray) -> ContactResult:
+    """Sliding removed first (it moves the root horizontally only), then the floor alignment."""
+    stance = stance_from_features(feats)
+    if len(stance) != len(qpos):
+        raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
+    q, slid = remove_foot_sliding(robot, qpos, stance)
+    q, shift = align_to_floor(robot, q, stance)
+    return ContactResult(q, stance, shift, slid)

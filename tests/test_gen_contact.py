@@ -1,0 +1,160 @@
+"""Contact-consistent generator output (phygile.gen.contact) and the text-fidelity checks (phygile.eval.checks)."""
+
+import numpy as np
+import pytest
+
+from phygile.core.rotations import yaw_quat
+from phygile.eval.checks import SIDE_PROMPTS, action_pass, action_values, longest_run, side_correct, side_score
+from phygile.features.layout import DIM, SLICES
+from phygile.gen.contact import align_to_floor, make_contact_consistent, remove_foot_sliding, stance_from_features
+from phygile.robot.floor import floor_metrics, sole_points
+from phygile.robot.g1 import JOINT_NAMES
+from phygile.robot.kinematics import forward_kinematics, lowest_point
+
+
+def _standing(robot, t=40):
+    q = np.zeros((t, 36))
+    q[:, 3] = 1.0
+    q[:, 2] = 0.792
+    q[:, 7:] = robot.default_dof
+    kin = forward_kinematics(robot, q[:1], with_geoms=True)
+    q[:, 2] -= lowest_point(robot, kin)[0]
+    return q
+
+
+def _feats(stance: np.ndarray) -> np.ndarray:
+    f = np.zeros((len(stance), DIM), np.float32)
+    c = f[:, SLICES["foot_contact"]]
+    c[:, 0] = c[:, 1] = stance[:, 0]
+    c[:, 2] = c[:, 3] = stance[:, 1]
+    f[:, SLICES["foot_contact"]] = c
+    return f
+
+
+def test_stance_flicker_removed():
+    s = np.ones((9, 2), bool)
+    s[4, 0] = False  # one-frame dropout
+    s[:, 1] = False
+    s[6, 1] = True  # one-frame blip
+    out = stance_from_features(_feats(s))
+    assert out[:, 0].all() and not out[:, 1].any()
+
+
+def test_sunk_stance_is_lifted_to_the_floor(robot):
+    q = _standing(robot)
+    q[:, 2] -= 0.05 + 0.01 * np.sin(np.arange(len(q)))  # 4–6 cm into the floor
+    stance = np.ones((len(q), 2), bool)
+    out, shift = align_to_floor(robot, q, stance)
+    assert np.allclose(shift, 0.05 + 0.01 * np.sin(np.arange(len(q))), atol=1e-9)
+    m = floor_metrics(robot, out, 30.0)
+    assert m.penetration_mm < 1e-6 and m.floating_mm < 1e-6
+
+
+def test_flight_keeps_its_height_profile(robot):
+    q = _standing(robot, 30)
+    hop = np.zeros(30)
+    hop[10:20] = 0.15 * np.sin(np.linspace(0, np.pi, 12)[1:-1])
+    q[:, 2] += hop - 0.03  # whole clip 3 cm too low, with a 15 cm hop
+    stance = np.ones((30, 2), bool)
+    stance[10:20] = False
+    out, shift = align_to_floor(robot, q, stance)
+    assert np.allclose(shift, 0.03, atol=1e-9)  # interpolated through the flight, not flattened
+    assert np.isclose(out[15, 2] - out[0, 2], hop[15], atol=1e-9)
+
+
+def test_no_contact_rests_on_floor_and_nothing_goes_below(robot):
+    q = _standing(robot, 10)
+    q[:, 2] += 0.2
+    out, _ = align_to_floor(robot, q, np.zeros((10, 2), bool))
+    z = lowest_point(robot, forward_kinematics(robot, out, with_geoms=True))
+    assert np.allclose(z, 0.0, atol=1e-9)
+
+
+def test_sliding_stance_feet_are_pinned(robot):
+    q = _standing(robot, 40)
+    q[:, 0] = np.arange(40) * 0.02  # 0.6 m/s at 30 fps with both feet "in stance"
+    stance = np.ones((40, 2), bool)
+    before = floor_metrics(robot, q, 30.0).skating_ratio
+    out, removed = remove_foot_sliding(robot, q, stance)
+    soles = sole_points(robot, *(lambda k: (k.xpos, k.xmat))(forward_kinematics(robot, out)))
+    assert before > 0.9 and floor_metrics(robot, out, 30.0).skating_ratio == 0.0
+    assert np.abs(soles[:, :, :2] - soles[:1, :, :2]).max() < 1e-9
+    assert removed == pytest.approx(0.02 * 39)
+
+
+def test_flight_motion_is_kept(robot):
+    q = _standing(robot, 20)
+    q[:, 0] = np.arange(20) * 0.05
+    out, removed = remove_foot_sliding(robot, q, np.zeros((20, 2), bool))
+    assert removed == 0.0 and np.allclose(out, q)
+
+
+def test_make_contact_consistent_checks_lengths(robot):
+    with pytest.raises(ValueError, match="feature frames"):
+        make_contact_consistent(robot, _standing(robot, 10), _feats(np.ones((9, 2), bool)))
+
+
+# -- text-fidelity checks -----------------------------------------------------------------------------
+
+
+def _wave(robot, joint: str, t=60):
+    q = _standing(robot, t)
+    j = JOINT_NAMES.index(joint)
+    q[:, 7 + j] += 0.6 * np.sin(np.linspace(0, 4 * np.pi, t))
+    return q
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_side_score_hand_and_foot(robot, side):
+    hand = _wave(robot, f"{side}_shoulder_pitch_joint")
+    foot = _wave(robot, f"{side}_hip_pitch_joint")
+    sign = 1 if side == "left" else -1
+    assert sign * side_score(robot, hand, "hand") > 0.1
+    assert sign * side_score(robot, foot, "foot") > 0.1
+    assert sign * side_score(robot, foot, "knee") > 0.1
+
+
+def test_side_score_turn_and_lateral(robot):
+    q = _standing(robot, 30)
+    yaw = np.linspace(0, np.pi / 2, 30) + np.pi / 3  # starts facing +60°, turns left by 90°
+    q[:, 3:7] = yaw_quat(yaw)
+    assert side_score(robot, q, "turn") == pytest.approx(np.pi / 2)
+    q2 = _standing(robot, 30)
+    q2[:, 3:7] = yaw_quat(np.full(30, np.pi / 2))  # facing +y
+    q2[:, 0] = -np.linspace(0, 0.5, 30)  # moving to world −x = the robot's left
+    assert side_score(robot, q2, "lateral") == pytest.approx(0.5)
+    left = next(p for p in SIDE_PROMPTS if p.kind == "lateral" and p.side == "left")
+    right = next(p for p in SIDE_PROMPTS if p.kind == "lateral" and p.side == "right")
+    assert side_correct(robot, q2, left) and not side_correct(robot, q2, right)
+
+
+def test_side_prompts_cover_both_sides_of_every_kind():
+    kinds = {p.kind for p in SIDE_PROMPTS}
+    assert kinds == {"hand", "foot", "knee", "turn", "lateral"}
+    for k in kinds:
+        sides = [p.side for p in SIDE_PROMPTS if p.kind == k]
+        assert sides.count("left") == sides.count("right") >= 1
+
+
+def test_action_values_jump_squat_walk(robot):
+    q = _standing(robot, 60)
+    q[20:30, 2] += 0.1  # 10 frames (0.33 s at 30 fps) fully airborne
+    v = action_values(robot, q, 30.0)
+    assert v["flight_s"] == pytest.approx(10 / 30) and action_pass("jump", v)
+    q = _standing(robot, 60)
+    q[:, 2] -= 0.25 * np.sin(np.linspace(0, np.pi, 60))
+    v = action_values(robot, q, 30.0)
+    assert v["squat_depth_m"] == pytest.approx(0.25, abs=1e-3) and action_pass("squat", v)
+    q[-10:, 2] = q[:, 2].min()  # stays down: no return
+    assert not action_pass("squat", action_values(robot, q, 30.0))
+    q = _standing(robot, 60)
+    q[:, 0] = np.linspace(0, 1.2, 60)
+    v = action_values(robot, q, 30.0)
+    assert v["walk_m"] == pytest.approx(1.2) and action_pass("walk", v) and not action_pass("turn_left", v)
+    with pytest.raises(ValueError, match="family"):
+        action_pass("moonwalk", v)
+
+
+def test_longest_run():
+    assert longest_run(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == 3
+    assert longest_run(np.zeros(4, bool)) == 0
