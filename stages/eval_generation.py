@@ -15,7 +15,8 @@ from phygile.core.params import load_params, section
 from phygile.eval.generation import EvalGenConfig, evaluate_generation, markdown_table
 from phygile.robot import G1, G1Config
 
-LABELS = {"GT": "GT (test set)", "ours": "Ours", "no_tpmoe": "Ours w/o TP-MoE"}
+LABELS = {"GT": "GT (test set)", "ours": "Ours", "no_tpmoe": "Ours w/o TP-MoE",
+          "mocap": "Real mocap (uncaptioned clips, physics only)"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,7 +6,13 @@ import pytest
 from phygile.core.rotations import yaw_quat
 from phygile.eval.checks import SIDE_PROMPTS, action_pass, action_values, longest_run, side_correct, side_score
 from phygile.features.layout import DIM, SLICES
-from phygile.gen.contact import align_to_floor, make_contact_consistent, remove_foot_sliding, stance_from_features
+from phygile.gen.contact import (
+    align_to_floor,
+    make_contact_consistent,
+    pin_stance_feet,
+    remove_foot_sliding,
+    stance_from_features,
+)
 from phygile.robot.floor import floor_metrics, sole_points
 from phygile.robot.g1 import JOINT_NAMES
 from phygile.robot.kinematics import forward_kinematics, lowest_point
@@ -87,6 +93,40 @@ def test_flight_motion_is_kept(robot):
     q[:, 0] = np.arange(20) * 0.05
     out, removed = remove_foot_sliding(robot, q, np.zeros((20, 2), bool))
     assert removed == 0.0 and np.allclose(out, q)
+
+
+def _soles(robot, q):
+    kin = forward_kinematics(robot, q)
+    return sole_points(robot, kin.xpos, kin.xmat)
+
+
+def test_leg_ik_pins_stance_feet(robot):
+    q = _standing(robot, 30)
+    q[:, 2] -= 0.04 * np.sin(np.linspace(0, np.pi, 30))  # pelvis dips 4 cm: straight legs would sink
+    q[:, 3:7] = yaw_quat(0.2 * np.sin(np.linspace(0, 2 * np.pi, 30)))  # and the pelvis twists: feet would slide
+    stance = np.ones((30, 2), bool)
+    stance[20:, 1] = False  # right foot lifts off at frame 20
+    before = _soles(robot, q)
+    out = pin_stance_feet(robot, q, stance)
+    after = _soles(robot, out)
+    assert np.abs(before[:, 0] - before[:1, 0]).max() > 0.02  # it did move before
+    assert np.abs(after[:, 0] - after[:1, 0]).max() < 1e-3  # left pinned through the whole clip
+    assert np.abs(after[:20, 1] - after[:1, 1]).max() < 1e-3  # right pinned while in stance
+    assert np.allclose(out[:, :7], q[:, :7])  # the root is not touched, only leg joints
+    lo, hi = robot.joint_limits.T
+    assert np.all(out[:, 7:] >= lo - 1e-9) and np.all(out[:, 7:] <= hi + 1e-9)
+    legless = [i for i, n in enumerate(JOINT_NAMES) if not any(k in n for k in ("hip", "knee", "ankle"))]
+    assert np.allclose(out[:, 7:][:, legless], q[:, 7:][:, legless])
+
+
+def test_make_contact_consistent_output_is_clean(robot):
+    q = _standing(robot, 30)
+    q[:, 0] = np.arange(30) * 0.03
+    q[:, 2] -= 0.02
+    q[:, 3:7] = yaw_quat(0.15 * np.sin(np.linspace(0, 2 * np.pi, 30)))
+    res = make_contact_consistent(robot, q, _feats(np.ones((30, 2), bool)))
+    m = floor_metrics(robot, res.qpos, 30.0)
+    assert m.penetration_mm < 1e-6 and m.skating_ratio == 0.0 and res.slide_removed_m > 0.5
 
 
 def test_make_contact_consistent_checks_lengths(robot):

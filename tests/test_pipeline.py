@@ -182,7 +182,7 @@ def test_eval_generation_table(run_dir, tmp_path):
                  str(run_dir / "motions.parquet"), "--metrics", str(tmp_path / "g.json"), "--table",
                  str(tmp_path / "g.md")) == 0
     res = json.loads((tmp_path / "g.json").read_text())
-    assert set(res["rows"]) == {"GT", "ours"}
+    assert {"GT", "ours"} <= set(res["rows"]) <= {"GT", "ours", "mocap"}
     gt, ours = res["rows"]["GT"], res["rows"]["ours"]
     assert ours["fid"]["n"] == 2 and "multimodality" in ours and "multimodality" not in gt
     assert gt["fid"]["mean"] < ours["fid"]["mean"]  # an untrained generator is far from the data

@@ -34,7 +34,7 @@ import torch
 
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress as progress_bar
-from phygile.data.motion import read_captions_only
+from phygile.data.motion import read_captions_only, read_motions
 from phygile.eval.checks import ACTION_PROMPTS, SIDE_PROMPTS, action_pass, action_values, side_correct
 from phygile.eval.evaluator import Evaluator
 from phygile.eval.metrics import diversity, fid, mean_std, mm_dist, multimodality, physical_metrics, r_precision
@@ -101,6 +101,17 @@ def _row(robot: G1, ev: Evaluator, reps: list[np.ndarray], feats: list[np.ndarra
             **{f"post_{k}": v for k, v in post.items() if k != "num_clips"}}
 
 
+def mocap_reference(robot: G1, motions: Path, max_frames: int) -> dict[str, dict[str, float]] | None:
+    """Physical metrics of the uncaptioned (real mocap) clips, first ``max_frames`` frames: a reference row."""
+    ids = [cid for cid, caps in read_captions_only(motions) if not caps]
+    if not ids:
+        return None
+    clips = read_motions(motions, ids)
+    phys = physical_metrics(robot, [c.qpos[:max_frames] for c in clips], clips[0].fps)
+    return mean_std([{k: v for k, v in phys.items() if k != "num_clips"}]) | {
+        "clips": {"mean": float(len(clips)), "std": 0.0, "n": 1}}
+
+
 def side_accuracy(robot: G1, gen: TextToMotion, cfg: EvalGenConfig, side_canonical: bool | None = None
                   ) -> dict[str, float]:
     """Share of side prompts (:data:`SIDE_PROMPTS` × ``seeds``) whose named limb/direction wins, per kind."""
@@ -161,11 +172,14 @@ def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, mod
             runs[name].append(_row(robot, ev, [rep(f) for f in feats], feats, texts, ref, fps, cfg,
                                    np.random.default_rng([seed, 1])))
     table = {name: mean_std(rows) for name, rows in runs.items()}
+    mocap = mocap_reference(robot, motions, cfg.max_frames)
+    if mocap is not None:
+        table["mocap"] = mocap
     mm_rng = np.random.default_rng(1234)
     all_texts = sorted({c for p in pairs for c in p.captions})
     mm_texts = [all_texts[i] for i in mm_rng.permutation(len(all_texts))[: cfg.mm_texts]]
     for name, g in gens.items():
-        groups = []
+        groups: list[np.ndarray] = []
         for k, text in enumerate(mm_texts):
             feats = g.generate([text] * cfg.mm_samples, min(cfg.max_frames, 60), guidance=cfg.guidance,
                                steps=cfg.steps, seed=10_000 + k, batch_size=cfg.batch_size)

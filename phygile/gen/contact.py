@@ -11,9 +11,12 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
   collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
   the floor in any frame (the shift is raised where it would be);
-* **stance-foot sliding**: the root's horizontal displacement per frame is corrected by the mean horizontal
-  displacement of the sole points of the feet in stance in both frames, so a stance foot stays where it
-  landed (the root path is re-integrated from the feet, the way a walking body actually moves).
+* **stance-foot sliding**, in two steps: (1) the root's horizontal displacement per frame is corrected by the
+  mean horizontal displacement of the sole points of the feet in stance in both frames (the root path is
+  re-integrated from the feet, the way a walking body actually moves); (2) what is left — two stance feet
+  sliding differently, a stance foot dragged by root rotation — is removed by damped least-squares IK on the
+  six leg joints, pinning each stance foot's sole point to where it was at the start of its stance run
+  (joint limits respected; the joint offsets fade out over ``blend`` frames after lift-off).
 
 Pure numpy over one clip; FK by MuJoCo (:func:`phygile.robot.kinematics.forward_kinematics`).
 """
@@ -25,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from phygile.features.layout import SLICES
-from phygile.robot.floor import FOOT_BODIES, sole_points
-from phygile.robot.g1 import G1
+from phygile.robot.floor import FOOT_BODIES, SOLE_POINT, sole_points
+from phygile.robot.g1 import G1, JOINT_NAMES
 from phygile.robot.kinematics import forward_kinematics, surface_points
 
 
@@ -110,11 +113,68 @@ def remove_foot_sliding(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tupl
     return qpos, float(np.linalg.norm(correction, axis=1).sum())
 
 
-def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray) -> ContactResult:
-    """Sliding removed first (it moves the root horizontally only), then the floor alignment."""
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of every run of True."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
+                    damping: float = 1e-3, tol: float = 1e-5) -> np.ndarray:
+    """Leg IK: each stance foot's sole point held at its position in the first frame of its stance run."""
+    import mujoco
+
+    m = robot.model
+    d = mujoco.MjData(m)
+    qpos = np.array(qpos, dtype=np.float64)
+    out = qpos.copy()
+    jacp = np.zeros((3, m.nv))
+    lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    for side, body_name in enumerate(FOOT_BODIES):
+        prefix = body_name.split("_")[0] + "_"
+        joints = np.array([i for i, n in enumerate(JOINT_NAMES) if n.startswith(prefix)
+                           and any(k in n for k in ("hip", "knee", "ankle"))])
+        body = robot.body_id(body_name)
+        qcols, vcols = robot.qpos_adr[joints], robot.dof_adr[joints]
+        offsets = np.zeros((len(qpos), len(joints)))
+        for start, stop in _runs(stance[:, side]):
+            d.qpos[:] = out[start]
+            mujoco.mj_kinematics(m, d)
+            target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+            for t in range(start, stop):
+                d.qpos[:] = out[t]
+                for _ in range(iters):
+                    mujoco.mj_kinematics(m, d)
+                    mujoco.mj_comPos(m, d)
+                    point = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+                    err = target - point
+                    if np.linalg.norm(err) < tol:
+                        break
+                    mujoco.mj_jac(m, d, jacp, None, point, body)
+                    j = jacp[:, vcols]
+                    dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err)
+                    d.qpos[qcols] = np.clip(d.qpos[qcols] + dq, lo[joints], hi[joints])
+                offsets[t] = d.qpos[qcols] - out[t, qcols]
+            for k in range(1, blend + 1):  # fade the correction out after lift-off
+                if stop - 1 + k < len(qpos) and not stance[stop - 1 + k, side]:
+                    offsets[stop - 1 + k] = offsets[stop - 1] * (1 - k / (blend + 1))
+        out[:, qcols] = np.clip(out[:, qcols] + offsets, lo[joints], hi[joints])
+    return out
+
+
+def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: bool = True) -> ContactResult:
+    """Root sliding removed (horizontal root path), floor alignment, stance feet pinned by leg IK (``ik``),
+    and a last pass that keeps every point above the floor."""
     stance = stance_from_features(feats)
     if len(stance) != len(qpos):
         raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
     q, slid = remove_foot_sliding(robot, qpos, stance)
     q, shift = align_to_floor(robot, q, stance)
+    if ik:
+        q = pin_stance_feet(robot, q, stance)
+        body_low = _lowest(robot, forward_kinematics(robot, q, with_geoms=True), surface_points(robot))
+        lift = np.maximum(0.0, -body_low)
+        q[:, 2] += lift
+        shift = shift + lift
     return ContactResult(q, stance, shift, slid)
