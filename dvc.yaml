@@ -91,6 +91,7 @@ stages:
       - data/raw/synth
       - tests/data/human_captions.csv
       - tests/data/human_captions_holdout.csv
+      - tests/data/human_captions_holdout_v2.csv
       - phygile/__init__.py
       - phygile/core/__init__.py
       - phygile/core/io.py

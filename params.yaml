@@ -50,6 +50,7 @@ label:
   human_eval:                # free-form captions written by people, with levels (reported separately)
     human_dev: tests/data/human_captions.csv              # written alongside the lexicon
     human_holdout: tests/data/human_captions_holdout.csv  # written independently, never used for tuning
+    human_holdout_v2: tests/data/human_captions_holdout_v2.csv  # independent (issue #16), never tuned on
   llm:
     base_url: https://api.deepseek.com/v1
     model: deepseek-chat

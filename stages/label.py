@@ -1,6 +1,7 @@
 """DVC stage ``label``: 12-level motor-difficulty labels (offline lexicon + MiniLM, or an LLM server).
 
-Params: ``label``. ``--manifest`` (the procedural library's ground truth) feeds the accuracy metrics.
+Params: ``label``. ``--manifest`` (the procedural library's ground truth) feeds the accuracy metrics; each
+``label.human_eval`` set (a missing file is an error) is reported as its own entry of ``metrics/label.json``.
 """
 
 from __future__ import annotations
@@ -27,10 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     LabelParams.from_params(p)  # keys, types and ranges, before any work
     metrics = run_label(p, Path(a.motions), Path(a.manifest) if a.manifest else None, Path(a.out))
     write_json(a.metrics, metrics)
-    lib, hum = metrics.get("library", {}), metrics.get("human_holdout", {})
+    lib = metrics.get("library", {})
+    human = ", ".join(f"{name} exact {metrics[name]['exact']:.3f} (±1 {metrics[name]['within_1']:.3f}, n {metrics[name]['n']})"
+                      for name in p.get("human_eval") or {})
     print(f"label [{metrics['backend']}]: {metrics['clips']} clips, {metrics['excluded']} excluded, library exact "
-          f"{lib.get('exact', float('nan')):.3f} (±1 {lib.get('within_1', float('nan')):.3f}), held-out human exact "
-          f"{hum.get('exact', float('nan')):.3f}, fallbacks {metrics['fallbacks']}")
+          f"{lib.get('exact', float('nan')):.3f} (±1 {lib.get('within_1', float('nan')):.3f}); {human or 'no human sets'}; "
+          f"fallbacks {metrics['fallbacks']} {metrics['fallback_reasons']}")
     return 0
 
 

@@ -102,3 +102,50 @@ def test_llm_backend_labels_and_falls_back(monkeypatch, tmp_path):
         fake.default = Reply(content=json.dumps({"tags": ["run", "not_a_tag", "kick_left"]}))
         assert backend.tags_many([("a", ["a man runs"])]) == [["kick_left", "run"]]
     assert "sk-stage-secret" not in "".join(p.read_text() for p in (tmp_path / "cache").rglob("*.json"))
+
+
+def test_label_stage_reports_each_human_set_and_fallbacks(motions, tmp_path):
+    """Each ``label.human_eval`` entry is its own metrics entry (exact, ±1, n, fallbacks with reasons), as the
+    independent held-out set ``human_holdout_v2`` is in params.yaml; a fixture stands in for the real file."""
+    v2 = tmp_path / "holdout_v2.csv"
+    v2.write_text("text,level,primary_action\na person jumps three times,6,jump\nsomeone hops along the path,7,"
+                  "jump_forward\nthe man ponders the meaning of life,1,stand\n")
+    dev = tmp_path / "dev.csv"
+    dev.write_text("text,level\na person walks forward,2\n")
+    params = {"backend": "offline", "human_eval": {"human_dev": str(dev), "human_holdout_v2": str(v2)}}
+    m = run_label(params, motions, tmp_path / "manifest.json", tmp_path / "d.parquet")
+    assert m["human_dev"]["n"] == 1 and m["human_dev"]["fallbacks"] == 0
+    got = m["human_holdout_v2"]
+    assert got["n"] == 3 and got["exact"] == 1.0 and got["within_1"] == 1.0
+    assert got["fallbacks"] == 1 and got["fallback_rate"] == 1 / 3
+    assert sum(got["fallback_reasons"].values()) == 1 and set(got["fallback_reasons"]) <= {"nn_nearest", "nn_weak"}
+    assert m["fallbacks"] == 0 and m["fallback_rate"] == 0.0 and m["fallback_reasons"] == {}
+
+
+def test_label_stage_fails_on_a_missing_human_set(motions, tmp_path):
+    out = tmp_path / "d.parquet"
+    missing = tmp_path / "human_captions_holdout_v2.csv"
+    with pytest.raises(FileNotFoundError, match=r"label\.human_eval\.human_holdout_v2: .*human_captions_holdout_v2\.csv"):
+        run_label({"backend": "offline", "human_eval": {"human_holdout_v2": str(missing)}}, motions, None, out)
+    assert not out.exists()
+
+
+def test_label_stage_is_byte_deterministic(motions, tmp_path):
+    a, b = tmp_path / "a.parquet", tmp_path / "b.parquet"
+    ma = run_label({"backend": "offline"}, motions, tmp_path / "manifest.json", a)
+    mb = run_label({"backend": "offline"}, motions, tmp_path / "manifest.json", b)
+    assert a.read_bytes() == b.read_bytes() and ma == mb
+
+
+def test_params_wire_the_independent_holdout():
+    """Both params files name the v2 held-out set and dvc.yaml makes it a ``label`` dep."""
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parent.parent
+    for name in ("params.yaml", "params.paper.yaml"):
+        human = yaml.safe_load((root / name).read_text())["label"]["human_eval"]
+        assert human["human_holdout_v2"] == "tests/data/human_captions_holdout_v2.csv", name
+    deps = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]["label"]["deps"]
+    assert "tests/data/human_captions_holdout_v2.csv" in deps

@@ -97,10 +97,17 @@ def test_segments_define_primitive_count(labeler: OfflineLabeler) -> None:
     assert (lbl.level, lbl.components) == (2, ["wave", "walk"])
 
 
-def test_no_action_defaults_to_stand(labeler: OfflineLabeler) -> None:
+def test_no_action_is_never_a_silent_level_1(labeler: OfflineLabeler) -> None:
+    """No action words at all: the conservative level 1, flagged; an unknown action: the MiniLM neighbours."""
     lbl = labeler.label("x", ["a person", ""])
     assert (lbl.level, lbl.primary_action) == (1, "stand")
-    assert "no recognised action" in lbl.rationale
+    assert "no recognised action" in lbl.rationale and lbl.fallback_reason.startswith("no_action_words:")
+    unknown = labeler.label("u", ["someone is doing a strange thing"])
+    assert unknown.fallback_reason is not None and unknown.fallback_reason.split(":")[0] in ("nn_nearest", "nn_weak")
+    assert OfflineLabeler(use_nn=False).label("v", ["someone ponders the meaning of life"]).fallback_reason.startswith(
+        "no_action:")
+    for text in ("a man walks forward", "someone does a cartwheel", "a person jumps three times"):
+        assert labeler.label("k", [text]).fallback_reason is None  # recognised by the lexicon: no flag
 
 
 def test_tags_and_determinism(labeler: OfflineLabeler) -> None:
@@ -113,7 +120,69 @@ def test_nn_fallback_catches_lexicon_misses(labeler: OfflineLabeler) -> None:
     assert find_actions("a person flails both arms wildly above their head") == []
     lbl = labeler.label("n", ["a person flails both arms wildly above their head"])
     assert lbl.primary_action == "raise_arm" and "nn:" in lbl.rationale
-    assert labeler.label("m", ["the man seems happy today"]).rationale.startswith("no recognised action")
+    assert lbl.fallback_reason.startswith("nn_primary:")  # the label rests on the encoder: flagged
+    happy = labeler.label("m", ["the man seems happy today"])
+    assert happy.rationale.startswith("no recognised action") and happy.fallback_reason.startswith(("nn_", "no_"))
+    assert happy.level <= 10  # a weak nearest neighbour never excludes a clip
+
+
+def test_weak_nearest_neighbour_never_excludes(labeler: OfflineLabeler) -> None:
+    """Levels 11/12 from the encoder need cos ≥ NN_EXCLUDED_THRESHOLD: this caption has no lexicon action and is
+    0.56 from a fly exemplar (above nn_threshold 0.5, below 0.6), so a trainable neighbour labels it."""
+    from phygile.label.offline import NN_EXCLUDED_THRESHOLD, _nearest
+
+    text = "someone admires the birds in the sky"
+    tag, sim = _nearest(None, text)
+    assert find_actions(text) == [] and tag == "fly" and labeler.nn_threshold <= sim < NN_EXCLUDED_THRESHOLD
+    lbl = labeler.label("s", [text])
+    assert lbl.level <= 10 and lbl.fallback_reason is not None, lbl.rationale
+
+
+@pytest.mark.parametrize(("text", "level", "primary"), [
+    # in-place locomotion is the gait, not a balance task (taxonomy 2–4 / 5–7)
+    ("a person marches in place lifting the knees high", 2, "walk"),
+    ("someone jogs on the spot", 5, "jog"), ("the man is running on the spot", 6, "run"),
+    # sideways and circles (3 / 4); a turn through a full circle stays in place (3)
+    ("a person takes a few steps to the side", 3, "sidestep"), ("someone steps from side to side", 3, "sidestep"),
+    ("a man turns around in a full circle", 3, "turn"), ("a person walks in circles", 4, "circle"),
+    ("someone walks around a table", 4, "circle"),
+    # hops and skips: in place 6, travelling 7
+    ("a child hops on one leg", 6, "jump"), ("someone skips across the room", 6, "jump"),
+    ("the kid hops along the sidewalk", 7, "jump_forward"),
+    # acrobatics (9–10); "dive" is swimming only into water
+    ("someone dives into a forward roll", 10, "roll"), ("a person dives into the pool", 12, "swim"),
+    ("someone does a headspin", 10, "dance"), ("a person walks on their hands", 10, "cartwheel"),
+    # a stance is a posture, never a prop
+    ("a person stands in a boxing stance", 1, "stand"), ("a man holds a horse stance", 3, "squat"),
+    ("a person holds the warrior pose", 5, "lunge"), ("a woman rides a horse", 11, "prop"),
+])
+def test_failure_classes_of_issue_16(labeler: OfflineLabeler, text: str, level: int, primary: str) -> None:
+    lbl = labeler.label("f", [text])
+    assert (lbl.level, lbl.primary_action) == (level, primary), lbl.rationale
+
+
+@pytest.mark.parametrize(("text", "counts"), [
+    ("a person jumps three times", [("jump", 3)]), ("someone kicks several times", [("kick", 3)]),
+    ("a man claps repeatedly", [("clap", 3)]), ("she waves twice", [("wave", 2)]),
+    ("someone does a few squats then jumps twice", [("squat", 3), ("jump", 2)]),
+    ("a man paces back and forth while talking", [("walk", 2), ("gesture", 1)]),
+    ("walks a few steps then stops", [("walk", 1), ("stand", 1)]),  # steps are units of one walk
+    ("a man spins around three times", [("spin", 1)]),  # revolutions of one spin
+])
+def test_repetitions_are_read(text: str, counts: list[tuple[str, int]]) -> None:
+    assert [(h.tag, h.count) for h in caption_primitives(text)] == counts
+
+
+def test_repetition_and_composition_rule(labeler: OfflineLabeler) -> None:
+    """Paper appendix "Description aggregation" + taxonomy.compose_level: a lone repeated action is one
+    primitive (the library's "jumps in place three times" is level 6); inside a composite every stated
+    repetition is a component, so ≥ 3 components gain +1 (capped at the group's top)."""
+    lv = {t: labeler.label("r", [t]).level for t in (
+        "a person jumps three times", "someone jumps twice and then waves", "someone jumps and then waves",
+        "a man paces back and forth", "a man paces back and forth while talking on the phone",
+        "a person claps a few times and then bows", "someone kicks three times with the left leg and then jumps",
+        "someone does a cartwheel three times and then a backflip")}
+    assert list(lv.values()) == [6, 7, 6, 2, 3, 3, 7, 10], lv
 
 
 def _scores(labeler: OfflineLabeler, path: Path) -> tuple[int, float, float, float]:
@@ -128,10 +197,12 @@ def _scores(labeler: OfflineLabeler, path: Path) -> tuple[int, float, float, flo
 
 
 def test_human_caption_accuracy(labeler: OfflineLabeler) -> None:
-    """Dev set (written alongside the lexicon): the bar is what the labeler achieves on it, 90/90 on all three."""
+    """Dev set (written alongside the lexicon; rows 92–440 added for the failure classes of issue #16 and
+    used for tuning): the bar is what the labeler achieves on it. Level: 439/439; primary action 436/439
+    (three level-1 ties: stance + jabs twice, stand up + stretch)."""
     n, exact, within, primary = _scores(labeler, DATA)
-    assert n == 90
-    assert (exact, within, primary) == (1.0, 1.0, 1.0)
+    assert n == 439
+    assert (exact, within) == (1.0, 1.0) and primary >= 0.99, (exact, within, primary)
 
 
 def test_human_caption_holdout_is_reported(labeler: OfflineLabeler, record_property) -> None:

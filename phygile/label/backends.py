@@ -112,7 +112,8 @@ class LLMBackend:
         for (cid, caps), rep in zip(items, replies, strict=True):
             if isinstance(rep, Exception):
                 lab = self.fallback.labeler.label(cid, list(caps))
-                lab.fallback_reason = f"{type(rep).__name__}: {rep}"[:300]
+                offline = f" [offline {lab.fallback_reason}]" if lab.fallback_reason else ""
+                lab.fallback_reason = f"{type(rep).__name__}: {rep}"[:300] + offline[:200]
                 out.append(lab)
                 continue
             sub = rep.get("subdimensions") or {}

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 # ----------------------------------------------------------------------------------------------
@@ -75,12 +75,40 @@ def lemma(word: str) -> str:
 
 _TOKEN_RE = re.compile(r"[a-z0-9]+|[,;.!?:&]")
 
+#: Fixed phrases rewritten to one token before matching, so that their inner "and" opens no clause and
+#: their words trigger nothing on their own: "walks back and forth" is one walk (two legs, see
+#: :data:`TWO_LEG_CUES`), not "walks back" + "forth"; "on the spot" is "in place".
+PHRASES: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
+    (("back", "and", "forth"), ("backandforth",)), (("forth", "and", "back"), ("backandforth",)),
+    (("to", "and", "fro"), ("backandforth",)), (("up", "and", "down"), ("upanddown",)),
+    (("on", "the", "spot"), ("in", "place")), (("on", "one", "spot"), ("in", "place")),
+    (("over", "and", "over"), ("repeatedly",)), (("again", "and", "again"), ("repeatedly",)),
+    (("time", "and", "again"), ("repeatedly",)), (("time", "after", "time"), ("repeatedly",)),
+)
+
+
+def collapse_phrases(tokens: list[str] | tuple[str, ...]) -> list[str]:
+    """Apply :data:`PHRASES` (token sequences → replacement tokens), left to right."""
+    out: list[str] = []
+    i = 0
+    while i < len(tokens):
+        for src, dst in PHRASES:
+            if tuple(tokens[i:i + len(src)]) == src:
+                out.extend(dst)
+                i += len(src)
+                break
+        else:
+            out.append(tokens[i])
+            i += 1
+    return out
+
 
 def tokenize(text: str) -> list[str]:
-    """Lower-case words and boundary punctuation; hyphens, slashes and apostrophes split words."""
+    """Lower-case words and boundary punctuation; hyphens, slashes and apostrophes split words;
+    fixed phrases collapsed (:data:`PHRASES`)."""
     t = text.lower().replace("n't", " not").replace("’", "'")
     t = re.sub(r"'s\b", "", t)
-    return _TOKEN_RE.findall(t)
+    return collapse_phrases(_TOKEN_RE.findall(t))
 
 
 def normalize(text: str) -> list[str]:
@@ -147,70 +175,85 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("stand", 1, (0.05, 0.0, 0.1, 0.0), False,
           "stand; stand still; stand in place; stand idle; stand there; remain still; stay still; stay in place;"
           "keep still; be still; remain stationary; stay put; idle; do nothing; stand motionless; hold still;"
-          "remain stand; stand around; wait; pause; stop; freeze; stand upright; stand straight", "standing still"),
+          "remain stand; stand around; wait; pause; stop; freeze; stand upright; stand straight; stance; on guard;"
+          "get into * stance|guard|position", "standing still (also a stance: boxing, fighting, ready)"),
     _spec("stand_up", 1, (0.1, 0.05, 0.15, 0.0), False,
           "stand up; stand back up; get up; get back up; rise; rise up; return to stand; come back up;"
           "straighten up", "standing back up"),
     _spec("raise_arm", 1, (0.1, 0.05, 0.05, 0.0), True,
           "raise|lift|put|hold|stretch|throw|extend|bring arm|hand|arms|hands;"
           "raise|lift|put|hold|throw|bring * arm|hand|up|overhead; hand|arm|arms up; arm|arms overhead;"
-          "reach up|upward|overhead; raise; put * up; hold up", "raising one or both arms"),
+          "reach up|upward|overhead; reach for * sky|ceiling|air|star|stars; reach; reach out; raise; put * up; hold up; t pose", "raising one or both arms"),
     _spec("wave", 1, (0.1, 0.05, 0.05, 0.0), True, "wave; wave hello|goodbye|bye; wave * hand|arm", "waving"),
     _spec("clap", 1, (0.1, 0.1, 0.05, 0.0), False, "clap; applaud; clap * hand; high five", "clapping"),
     _spec("point", 1, (0.1, 0.0, 0.05, 0.0), True, "point; point * finger", "pointing"),
     _spec("gesture", 1, (0.1, 0.05, 0.05, 0.0), True,
           "gesture; shrug; nod; salute; scratch; drink; eat; talk; beckon; shake * hand|fist|head; flap * arm;"
-          "cross * arm; hug; clasp; rub; fold * arm; wipe; brush; comb; conduct; flex; stir; knock; type;"
-          "tap; adjust; check * watch; answer * phone; hold * phone", "upper-body gesture"),
+          "cross * arm; arm|arms cross|fold; blow * kiss; check * wristwatch|time|phone; hug; clasp; rub; fold * arm; wipe; brush; comb; conduct; flex; stir; knock; type;"
+          "tap; adjust; check * watch; answer * phone; hold * phone; swing * bat|club|racket|racquet|sword|axe|hammer|golf;"
+          "play * guitar|piano|drum|drums|violin|instrument|trumpet; air guitar; mime; juggle; sweep; mop; paint;"
+          "write; cheer; celebrate; roll * eye|eyes|sleeve|sleeves|dice; roll up * sleeve|sleeves; fist pump; curl; bicep curl; archery; shoot * arrow; draw * bow; pull * bowstring; thumb up; thumbs up; facepalm; cover * face|ear|ears|eye|eyes",
+          "upper-body gesture"),
     _spec("look", 1, (0.05, 0.0, 0.05, 0.0), False,
           "look; look around; glance; peer; turn|rotate|move * head|neck; watch; stare", "looking around"),
-    _spec("punch", 1, (0.2, 0.2, 0.1, 0.0), True, "punch; jab; uppercut; shadowbox; spar; strike; hit; throw * punch", "punching"),
+    _spec("punch", 1, (0.2, 0.2, 0.1, 0.0), True, "punch; jab; uppercut; shadowbox; shadow box; spar; strike; hit; throw * punch|combination|jab|hook|uppercut|cross; box * air|bag|opponent",
+          "punching"),
     _spec("stretch", 1, (0.1, 0.0, 0.1, 0.0), True,
           "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
           "twist * torso|waist|upper; twist", "stretching"),
-    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock; shift * weight; lean", "swaying in place"),
+    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock; shift * weight; lean; wobble in place; wiggle; jiggle; shake * hip|hips|body|booty",
+          "swaying in place"),
     # --- Easy: basic locomotion and bending (2–4)
     _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
           "bow; bend|lean * forward|over|down|backward|back|sideway; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
     _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
           "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground", "picking something up"),
-    _spec("throw", 2, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch", "throwing"),
+    _spec("throw", 2, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch; roll * ball", "throwing"),
     _spec("walk", 2, (0.2, 0.2, 0.3, 0.0), False,
           f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away|around|about; {_LOCO_M} in place;"
-          "take * step; step forward; march in place; walk in place; approach; cross; stomp; hike; proceed;"
+          "take * step; step forward; march in place; walk in place; waddle; lumber; plod; sneak; prowl; creep forward; approach; cross; stomp; hike; proceed;"
           "advance; leave; exit; enter; continue forward", "walking forward"),
     _spec("squat", 3, (0.3, 0.2, 0.35, 0.0), False,
-          "squat; squat down; deep knee bend; bend * knee; do * squat; lower * hips", "squatting"),
+          "squat; squat down; deep knee bend; bend * knee; do * squat; lower * hips; horse stance|stand|pose;"
+          "horse ride|riding stance; sumo stance|squat|pose; goblet squat; wall sit", "squatting (also a squat stance)"),
     _spec("turn", 3, (0.3, 0.2, 0.35, 0.0), True,
           "turn; turn around; turn * around; rotate; pivot; about face; face the other way; turn back;"
-          "turn in place; rotate in place", "turning in place"),
+          "turn in place; rotate in place; turn|rotate|pivot|spin * full|complete|whole circle|turn|rotation;"
+          "turn|rotate|pivot * circle|360|circles; turn|rotate|twist|pivot * to face * backward|back|behind|away|around;"
+          "face backward|behind|away|the other way; face the opposite direction", "turning in place"),
     _spec("sidestep", 3, (0.3, 0.25, 0.4, 0.0), True,
           f"sidestep; side step; shuffle to the left|right|side; {_LOCO_M} * sideway|sideways|laterally; shuffle * side; side shuffle; sideway;"
-          f"{_LOCO_M} * side to side; side to side; step to the left|right; step left|right; strafe", "walking sideways"),
+          f"{_LOCO_M} * side to side; side to side; step to the left|right; step left|right; strafe; {_LOCO_M} * to the side;"
+          "take * step * to the side|sideway|left|right; lateral * step|shuffle|walk; laterally; grapevine;"
+          "slide * to the left|right|side; slide sideway|left|right|laterally; crossover step", "walking sideways"),
     _spec("circle", 4, (0.4, 0.3, 0.4, 0.0), True,
-          f"{_LOCO}|move|turn * circle|circles|loop|curve|arc; {_LOCO} while turn;{_LOCO} while rotate;"
+          f"{_LOCO}|move * circle|circles|loop|curve|arc; figure eight|8; zigzag; zig zag; winding|curved|curving|meandering|circular path|route|trail|road; {_LOCO}|run|jog|move|go around * table|chair|tree|pole|pillar|column|post|cone|bench|car|desk; {_LOCO} while turn;{_LOCO} while rotate;"
           f"{_LOCO} * while turn; along|in|around * curve|circle|arc|loop; circle around; circle; go round; walk round; {_LOCO} * in a curve", "walking in a circle / while turning"),
     # --- Medium (5–7)
     _spec("walk_backward", 5, (0.45, 0.45, 0.5, 0.0), False,
           f"{_LOCO_M}|back * backward|reverse|backwards; back up; step back; backward; retreat; back away; backpedal; back pedal;"
           "walk in reverse; moonwalk backward", "walking backwards"),
-    _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing", "lunging"),
+    _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing; warrior pose|stance|position|one|two|three|1|2|3; lunge pose|stance",
+          "lunging (also a lunge pose)"),
     _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
-          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog", "jogging"),
+          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog; high knee;"
+          "high knees", "jogging (also high knees)"),
     _spec("balance", 5, (0.35, 0.4, 0.7, 0.0), True,
-          "stand|balance|hold on one|a|single leg|foot; balance; one leg stand; flamingo; raise|lift * knee;"
-          "knee up; lift|raise * leg", "balancing on one leg"),
+          "stand|balance|hold on one|a|single leg|foot; stand|balance|hold|remain on * left|right|one|single leg|foot;"
+          "balance; one leg stand; flamingo; raise|lift * knee;"
+          "knee up; lift|raise * leg; tree pose; stork stand|pose; flamingo pose|stand; arabesque; crane pose",
+          "balancing on one leg (also a one-leg pose)"),
     _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
           "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away; run in place; charge;"
           "bolt; flee; scurry; gallop; hurry", "running"),
     _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
           "jump; jump up; jump in place; jump|hop|bounce up and down; jump * backward|sideway|side to side; hop; bounce; spring; jumping jack; star jump;"
-          "skip; jump rope; vertical jump; tuck jump", "jumping in place"),
+          "skip; jump rope; skip rope; vertical jump; tuck jump; bunny hop; pogo; hopscotch", "jumping / hopping / skipping"),
     _spec("kick", 6, (0.55, 0.6, 0.7, 0.0), True,
-          "kick; swing|fling|throw * leg|foot; high kick; roundhouse; front kick; side kick; karate kick;"
+          "kick; swing|fling|throw * leg|foot; high kick; jump|jumping|flying|jumped kick; roundhouse; front kick; side kick; karate kick;"
           "kick * ball; punt", "kicking"),
     _spec("jump_forward", 7, (0.65, 0.75, 0.75, 0.0), False,
-          "jump|hop|spring|bound * forward|ahead|across|far|distance|onward; long jump; broad jump; leap;"
+          "jump|hop|spring|bound * forward|ahead|across|far|distance|onward|along; hop down the|a; long jump; broad jump; leap;"
           "bound; jump * gap; triple jump; standing jump", "jumping forward"),
     # --- Hard (8–10)
     _spec("crouch", 8, (0.6, 0.5, 0.7, 0.0), False,
@@ -220,29 +263,34 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "kneeling"),
     _spec("crawl", 8, (0.7, 0.5, 0.6, 0.0), False,
           "crawl; creep; on all four|fours; on hand and knee; army crawl; commando crawl; slither;"
-          "drag * self", "crawling"),
+          "drag * self; crab walk; bear crawl; on hand and foot", "crawling"),
     _spec("sit", 8, (0.55, 0.4, 0.6, 0.0), False,
-          "sit; sit down; sit on * floor|ground; take a seat; squat to sit; cross legged", "sitting on the floor"),
+          "sit; sit down; sit on * floor|ground; take a seat; squat to sit; cross legged; the splits; do * splits; split",
+          "sitting on the floor (also the splits)"),
     _spec("lie_down", 8, (0.6, 0.4, 0.55, 0.0), False,
           "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl; push up; pushup;"
-          "plank; sit up; situp; get|stand|rise up from|off * floor|ground; fall; fall down; trip; collapse; stumble",
+          "plank; sit up; situp; push|sit ups; burpee; get|stand|rise up from|off * floor|ground; fall; fall down; trip;"
+          "collapse; stumble",
           "low posture / getting up / falling"),
     _spec("spin", 9, (0.75, 0.7, 0.85, 0.0), True,
-          "spin; twirl; pirouette; whirl; spin around; fast spin; spin in place; turn * several|multiple|many time;"
+          "spin; twirl; pirouette; whirl; spin around; fast spin; spin in place;"
           "turn round and round; turn around and around; spin quickly; twirl around;"
           "pirouette * toe", "spinning fast"),
     _spec("dance", 10, (0.85, 0.75, 0.8, 0.0), False,
           "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; breakdance; moonwalk; tap dance;"
           "cha cha; foxtrot; rumba; samba; macarena; shimmy; twerk; jive; swing dance; do * dance; dance move;"
-          "floss; cha cha cha", "dancing"),
+          "floss; cha cha cha; headspin; head spin; spin on * head|back; windmill on; do the worm|robot; the worm;"
+          "bboy; b boy; krump; vogue; zumba; jitterbug; charleston", "dancing (also breakdance moves)"),
     _spec("cartwheel", 10, (0.9, 0.8, 0.95, 0.0), True,
-          "cartwheel; cart wheel; do * cartwheel; round off; roundoff; handspring; handstand; hand stand",
+          "cartwheel; cart wheel; do * cartwheel; round off; roundoff; handspring; handstand; hand stand;"
+          "walk|move|balance on * hand|hands; headstand; head stand; kip up; back walkover; walkover",
           "cartwheel / handstand"),
     _spec("backflip", 10, (0.95, 0.9, 0.95, 0.0), False,
           "backflip; back flip; flip; frontflip; front flip; somersault; backward somersault; flip backward;"
           "back tuck; aerial", "flip / somersault"),
     _spec("roll", 10, (0.85, 0.7, 0.85, 0.0), True,
-          "roll; forward roll; backward roll; roll over; roll on * ground|floor; tumble; log roll; barrel roll",
+          "roll; forward roll; backward roll; roll over; roll on * ground|floor; tumble; log roll; barrel roll;"
+          "dive roll; shoulder roll",
           "rolling on the ground"),
     # --- Incompatible: external structure (11)
     _spec("stairs", 11, (0.6, 0.6, 0.7, 1.0), False,
@@ -264,11 +312,14 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "chair; bench; sofa; couch; bed; doorway; push * cart|door|box|wall|object|table;"
           "pull * rope|door|cart|object; carry; lift * box|weight|object|bag; swing on; ride; bike; bicycle;"
           "skate; skateboard; ski; surf; snowboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar;"
-          "drive; treadmill; seesaw; trampoline; horse; open * door; close * door", "external structure / prop"),
+          "drive; treadmill; seesaw; trampoline; hula hoop; row * boat|canoe|kayak; rowing machine; dumbbell; barbell;"
+          "kettlebell; ride * horse; horseback; pommel horse; rocking horse; on * horse;"
+          "open * door; close * door", "external structure / prop"),
     # --- Infeasible under gravity (12)
     _spec("swim", 12, (0.8, 0.5, 0.5, 1.0), False,
           "swim; breaststroke; backstroke; butterfly stroke; front crawl; doggy paddle; dog paddle; freestyle;"
-          "paddle; tread water; underwater; scuba; snorkel; dive; float in * water; swimming stroke; freestyle stroke|swim",
+          "paddle; tread water; underwater; scuba; snorkel; dive into|in * water|pool|lake|sea|ocean|river; dive in;"
+          "dive underwater; float in * water; swimming stroke; freestyle stroke|swim",
           "swimming"),
     _spec("fly", 12, (0.8, 0.5, 0.5, 1.0), False,
           "fly; flap * wing|wings; flap * like * bird; like a bird; soar; levitate;"
@@ -309,7 +360,7 @@ def _expand(pattern: str) -> list[tuple[str, ...]]:
         slots.append(alts)
     out = []
     for combo in itertools.product(*slots):
-        toks = tuple(t for part in combo for t in part.split())
+        toks = tuple(collapse_phrases([t for part in combo for t in part.split()]))
         if toks:
             out.append(toks)
     return out
@@ -343,14 +394,16 @@ ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
     "clap": "raise_arm",
     "punch": "raise_arm",
     "squat": "stand_up bow",
+    "pick_up": "bow",
     "crouch": "squat stand_up bow",
     "kneel": "walk stand_up crouch bow",
     "crawl": "kneel crouch walk",
     "sit": "walk bow",
     "lie_down": "sit walk",
-    "spin": "turn",
+    "spin": "turn circle",
+    "sway": "sidestep",
     "dance": "sidestep wave raise_arm sway clap turn walk jump kick stretch gesture",
-    "cartwheel": "jump turn raise_arm",
+    "cartwheel": "jump turn raise_arm walk",
     "backflip": "jump turn roll",
     "roll": "crouch lie_down",
     "stairs": "walk run jog balance platform",
@@ -379,6 +432,7 @@ class ActionHit:
     end: int
     words: str  # the caption words that triggered it
     negated: bool = False
+    count: int = 1  # repetitions stated in the caption ("three times", "a few squats"; :func:`repetitions`)
 
     @property
     def qualified(self) -> str:
@@ -512,6 +566,15 @@ def _absorbs(a: str, b: str) -> bool:
     return a == b or b in ABSORBS.get(a, frozenset())
 
 
+#: Gaits that absorb a knee lift of the same sentence: "marches in place lifting the knees high" is a
+#: march (walk), not a one-leg balance task.
+KNEE_GAITS = frozenset({"walk", "jog", "run"})
+
+
+def _knee_gait(gait: ActionHit, other: ActionHit) -> bool:
+    return gait.tag in KNEE_GAITS and other.tag == "balance" and lemma("knee") in normalize(other.words)
+
+
 def _merged(a: ActionHit, b: ActionHit) -> ActionHit | None:
     """``a`` followed by ``b`` as one primitive, or None when neither absorbs the other."""
     if a.tag == b.tag:
@@ -522,6 +585,8 @@ def _merged(a: ActionHit, b: ActionHit) -> ActionHit | None:
         keep = b
     elif _absorbs(a.tag, b.tag):
         keep = a
+    elif _knee_gait(a, b) or _knee_gait(b, a):
+        keep = a if a.tag in KNEE_GAITS else b
     else:
         return None
     side = (keep.side or a.side or b.side) if ACTION_TABLE[keep.tag].sided else None
@@ -544,9 +609,101 @@ def merge_hits(text: str, hits: list[ActionHit]) -> list[ActionHit]:
     return out
 
 
+# ----------------------------------------------------------------------------------------------
+# repetition (composition rule, paper appendix "Description aggregation": the number of components)
+# ----------------------------------------------------------------------------------------------
+
+NUMBER_WORDS: dict[str, int] = {lemma(w): n for w, n in (
+    ("two", 2), ("three", 3), ("four", 4), ("five", 5), ("six", 6), ("seven", 7), ("eight", 8), ("nine", 9),
+    ("ten", 10), ("dozen", 12), ("couple", 2), ("pair", 2))}
+_TIME, _TWICE, _THRICE, _REPEATEDLY = lemma("time"), lemma("twice"), lemma("thrice"), lemma("repeatedly")
+#: Vague quantities count as three ("several times", "a few squats", "repeatedly").
+VAGUE_MANY = frozenset(lemma(w) for w in (
+    "several", "multiple", "many", "few", "numerous", "countless", "series", "set", "sequence", "flurry",
+    "round", "number", "bunch", "repeated", "lot", "various"))
+#: Locomotion whose "back and forth" / "up and down" (the hall) is two legs.
+TWO_LEG_CUES = frozenset({"backandforth", "upanddown"})
+TWO_LEG_TAGS = frozenset({"walk", "jog", "run", "sidestep", "crawl", "walk_backward", "jump", "jump_forward"})
+#: Actions whose stated count is of revolutions within one action ("spins around three times" is one spin).
+REVOLUTIONS = frozenset({"spin"})
+#: Units of a continuous gait, never repetitions of it ("a few steps" is one walk).
+GAIT_UNITS = frozenset(lemma(w) for w in ("step", "pace", "stride", "lap", "meter", "metre", "foot", "yard", "inch"))
+
+
+def _quantity(keys: list[str], i: int) -> tuple[int, int] | None:
+    """(count, tokens used) of a repetition quantity starting at token ``i``, else None."""
+    k = keys[i]
+    if k.isdigit():
+        return (int(k), 1) if int(k) >= 2 else None
+    if k in NUMBER_WORDS:
+        return NUMBER_WORDS[k], 1
+    if k == "a" and i + 1 < len(keys) and (keys[i + 1] in VAGUE_MANY or keys[i + 1] in NUMBER_WORDS):
+        inner = _quantity(keys, i + 1)
+        return (inner[0], inner[1] + 1) if inner else None
+    if k in VAGUE_MANY:
+        return 3, 1
+    return None
+
+
+def repetitions(text: str, hits: list[ActionHit]) -> list[int]:
+    """How many times each primitive of ``hits`` is performed, as stated in the caption.
+
+    After a primitive (same clause chain, no strong boundary in between): "twice", "N times", "several /
+    a few / many / multiple times", "repeatedly", "over and over", "again and again"; "back and forth" /
+    "to and fro" / "up and down" after a gait is two legs. Before it: a quantity directly in front of a
+    plural action noun ("three kicks", "a few squats", "a series of pirouettes"; at most one word in
+    between), never a gait unit ("a few steps" is one walk). Unstated: 1.
+    """
+    toks = tokenize(text)
+    keys = ["," if t in ",;.!?:&" else lemma(t) for t in toks]
+    bounds = _mark_boundaries(keys)
+    counts = [1] * len(hits)
+    covered = {j for h in hits for j in range(h.start, h.end)}
+
+    def before(j: int) -> int | None:  # nearest primitive ending at or before token j, no strong boundary
+        best = None
+        for n, h in enumerate(hits):
+            if h.end <= j and not any(bounds[x] and keys[x] in STRONG_BOUNDARIES for x in range(h.end, j)):
+                best = n
+        return best
+
+    for j, k in enumerate(keys):
+        q = _quantity(keys, j)
+        if q is not None:  # before a plural action noun, also inside its hit ("does a few squats")
+            after = j + q[1] + (j + q[1] < len(keys) and keys[j + q[1]] == "of")
+            for t in (after, after + 1):
+                n = next((n for n, h in enumerate(hits) if h.start <= t < h.end), None)
+                if (n is not None and t < len(toks) and toks[t].endswith("s") and lemma(toks[t]) != toks[t]
+                        and keys[t] not in GAIT_UNITS and not any(bounds[j:t])):
+                    counts[n] = max(counts[n], q[0])
+                    break
+        if j in covered:
+            continue
+        n_rep: int | None = None
+        if k == _TIME and j > 0:
+            q = next((_quantity(keys, s) for s in range(max(0, j - 3), j) if _quantity(keys, s)), None)
+            n_rep = q[0] if q else None
+        elif k in (_TWICE, _THRICE):
+            n_rep = 2 if k == _TWICE else 3
+        elif k == _REPEATEDLY:
+            n_rep = 3
+        elif k in TWO_LEG_CUES:
+            h = before(j)
+            if h is not None and hits[h].tag in TWO_LEG_TAGS:
+                counts[h] = max(counts[h], 2)
+            continue
+        if n_rep is not None:
+            h = before(j)
+            if h is not None:
+                counts[h] = max(counts[h], n_rep)
+    return [1 if h.tag in REVOLUTIONS else c for h, c in zip(hits, counts, strict=True)]
+
+
 def caption_primitives(text: str) -> list[ActionHit]:
-    """:func:`find_actions` followed by :func:`merge_hits`: the caption's ordered primitive actions."""
-    return merge_hits(text, find_actions(text))
+    """:func:`find_actions` followed by :func:`merge_hits`, with :func:`repetitions` in ``count``: the
+    caption's ordered primitive actions."""
+    hits = merge_hits(text, find_actions(text))
+    return [h if c == 1 else replace(h, count=c) for h, c in zip(hits, repetitions(text, hits), strict=True)]
 
 
 def clause_texts(text: str) -> list[tuple[int, str]]:

@@ -12,7 +12,12 @@ Reads all captions of a clip together:
    caption that splits a gesture in two ("raises a hand and waves"), unlike the max. When the clip
    also carries time-span captions (HumanML3D sub-spans, the synthetic library's segments), each
    distinct span that names an action is one primitive and that count wins when it is ≥ 2;
+   A caption's count includes its stated repetitions when it names ≥ 2 distinct actions (:func:`_count`);
 4. level = :func:`phygile.label.taxonomy.compose_level` (primary level, number of primitives).
+
+No label is a silent default: one that rests on the encoder, or on no recognised action at all, carries a
+``fallback_reason`` whose kind (before the ":") is ``nn_primary``, ``nn_nearest``, ``nn_weak``,
+``no_action_words`` or ``no_action`` (:meth:`OfflineLabeler._unrecognised`; docs/labels.md).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from phygile.label.lexicon import (
     find_actions,
     lemma,
     normalize,
+    tokenize,
 )
 from phygile.label.taxonomy import SUBDIMENSIONS, DifficultyLabel, compose_level
 
@@ -46,10 +52,24 @@ FILLER = frozenset(lemma(w) for w in (
     "briskly carefully gently forward backward left right side to the of in on at with for from up down "
     "around again once twice three time times step steps is are be was were being do does did begin start "
     "continue then while and while as if like very little bit small few several also just still all way "
-    "back front place spot same other direction position pace normal speed motion movement"
+    "back front place spot same other direction position pace normal speed motion movement backandforth upanddown "
+    "repeatedly"
 ).split())
 
 NN_MIN_CONTENT = 1  # content words a missed clause needs before it is embedded
+#: A nearest exemplar of an excluded level (11 structure, 12 infeasible) must be at least this similar:
+#: a weak match never excludes a clip from training ("reaches for the sky" is not flying).
+NN_EXCLUDED_THRESHOLD = 0.6
+#: Leftover clauses of a caption with lexicon actions need this cosine (they are mostly manner or elliptic
+#: continuations: "... and then on his right leg").
+NN_THRESHOLD_WITH_LEXICON = 0.6
+#: A leftover clause opening with one of these continues the previous clause's verb and is never embedded.
+ELLIPTIC_OPENERS = frozenset(lemma(w) for w in (
+    "on in to with at from into onto by for toward towards over under again back forth once twice the a his her "
+    "their its one both each left right slightly").split())
+NN_VOTE_K = 5  # neighbours voting on an unrecognised caption's level (:func:`nn_vote`)
+#: Below this cosine even the nearest exemplar says nothing: the conservative default (level 1, flagged).
+NN_FLOOR = 0.35
 
 
 @dataclass(frozen=True)
@@ -60,6 +80,7 @@ class Primitive:
     side: str | None
     words: str
     source: str  # "lexicon" | "nn:<cosine>"
+    count: int = 1  # stated repetitions ("three times"), :func:`phygile.label.lexicon.repetitions`
 
     @property
     def qualified(self) -> str:
@@ -68,6 +89,26 @@ class Primitive:
     @property
     def level(self) -> int:
         return ACTION_TABLE[self.tag].level
+
+
+@lru_cache(maxsize=4096)
+def _nearest_k(encoder_path: str | None, text: str, k: int = NN_VOTE_K) -> tuple[tuple[str, float], ...]:
+    """The ``k`` most similar exemplars of trainable actions (level ≤ 10) as (tag, cosine), best first."""
+    from phygile.core.text_encoder import cached_encoder
+
+    tags, bank = _exemplar_bank(encoder_path)
+    v = cached_encoder(encoder_path).sentences([text])[0]
+    sims = np.where([ACTION_TABLE[t].level <= 10 for t in tags], bank @ v, -np.inf)
+    order = sorted(range(len(tags)), key=lambda i: (-sims[i], i))[:k]
+    return tuple((tags[i], float(sims[i])) for i in order)
+
+
+def nn_vote(neighbours: Sequence[tuple[str, float]]) -> str:
+    """Action of an unrecognised caption from its nearest exemplars: the median level of the ``k``
+    neighbours (lower median; robust to one far-off exemplar), then the best-ranked neighbour of that level."""
+    levels = sorted(ACTION_TABLE[t].level for t, _ in neighbours)
+    level = levels[(len(levels) - 1) // 2]
+    return next(t for t, _ in neighbours if ACTION_TABLE[t].level == level)
 
 
 @lru_cache(maxsize=4)
@@ -81,12 +122,13 @@ def _exemplar_bank(encoder_path: str | None) -> tuple[tuple[str, ...], np.ndarra
 
 
 @lru_cache(maxsize=8192)
-def _nearest(encoder_path: str | None, clause: str) -> tuple[str, float]:
+def _nearest(encoder_path: str | None, clause: str, max_level: int = 12) -> tuple[str, float]:
+    """(tag, cosine) of the exemplar most similar to ``clause`` among actions of level ≤ ``max_level``."""
     from phygile.core.text_encoder import cached_encoder
 
     tags, bank = _exemplar_bank(encoder_path)
     v = cached_encoder(encoder_path).sentences([clause])[0]
-    sims = bank @ v
+    sims = np.where([ACTION_TABLE[t].level <= max_level for t in tags], bank @ v, -np.inf)
     i = int(np.argmax(sims))
     return tags[i], float(sims[i])
 
@@ -111,13 +153,19 @@ class OfflineLabeler:
         cids = clause_ids(normalize(text))
         covered = {cids[j] for h in find_actions(text, include_negated=True) for j in range(h.start, h.end)}
         items: list[tuple[int, int, Primitive]] = [
-            (h.clause, h.start, Primitive(h.tag, h.side, h.words, "lexicon")) for h in hits]
+            (h.clause, h.start, Primitive(h.tag, h.side, h.words, "lexicon", h.count)) for h in hits]
         if self.use_nn:
+            # a caption the lexicon already explains needs a closer neighbour for its leftover clauses
+            threshold = max(self.nn_threshold, NN_THRESHOLD_WITH_LEXICON) if hits else self.nn_threshold
             for cid, clause in clause_texts(text):
-                if cid in covered or len(_content_words(clause)) < NN_MIN_CONTENT:
+                words = clause.split()
+                if (cid in covered or len(_content_words(clause)) < NN_MIN_CONTENT
+                        or (hits and words and lemma(words[0]) in ELLIPTIC_OPENERS)):
                     continue
                 tag, sim = _nearest(self.encoder_path, clause)
-                if sim >= self.nn_threshold:
+                if ACTION_TABLE[tag].level >= 11 and sim < max(threshold, NN_EXCLUDED_THRESHOLD):
+                    tag, sim = _nearest(self.encoder_path, clause, 10)
+                if sim >= threshold:
                     items.append((cid, -1, Primitive(tag, None, clause, f"nn:{sim:.2f}")))
         items.sort(key=lambda x: (x[0], x[1]))
         return [p for _, _, p in items]
@@ -141,10 +189,7 @@ class OfflineLabeler:
                     first[p.tag] = order
                     order += 1
         if not support:
-            return DifficultyLabel(
-                clip_id, 1, "stand", ["stand"],
-                rationale="no recognised action in any caption → default level 1 (stand)",
-                backend="offline", subdimensions=_loads(["stand"]))
+            return self._unrecognised(clip_id, caps)
         primary = max(support, key=lambda t: (ACTION_TABLE[t].level, support[t], -first[t]))
         n, how = _num_primitives(caps, per_cap)
         level = compose_level(ACTION_TABLE[primary].level, n)
@@ -154,8 +199,51 @@ class OfflineLabeler:
             for prims in per_cap for p in prims))
         rationale = (f"{trig}. Primary {primary} (level {ACTION_TABLE[primary].level}, in {support[primary]}/"
                      f"{len(caps)} captions); {n} primitive(s) ({how}) → compose_level = {level}")
+        fallback = None
+        if not any(p.tag == primary and p.source == "lexicon" for prims in per_cap for p in prims):
+            nn = next(p for prims in per_cap for p in prims if p.tag == primary)
+            fallback = (f"nn_primary: the lexicon does not name the primary action; MiniLM nearest exemplar "
+                        f"{primary} ({nn.source}) for '{nn.words}'")
         return DifficultyLabel(clip_id, level, primary, components, rationale=rationale, backend="offline",
-                               subdimensions=_loads(list(support)))
+                               fallback_reason=fallback, subdimensions=_loads(list(support)))
+
+    def _unrecognised(self, clip_id: str, caps: list[Caption]) -> DifficultyLabel:
+        """No action recognised (lexicon, or nearest exemplar above ``nn_threshold``): never a silent level 1.
+
+        With content words, the :data:`NN_VOTE_K` nearest exemplars of trainable levels (≤ 10: a weak match
+        never excludes a clip) vote (:func:`nn_vote`), ``fallback_reason`` "nn_nearest"; without content words, or
+        with the encoder disabled, the conservative default is level 1 (stand), flagged "no_action_words" /
+        "no_action".
+        """
+        texts = [c.text for c in caps if _content_words(" ".join(tokenize(c.text)))]
+        if texts and self.use_nn:
+            neighbours = [nb for t in texts for nb in _nearest_k(self.encoder_path, " ".join(tokenize(t)))]
+            neighbours.sort(key=lambda x: -x[1])
+            top = neighbours[:NN_VOTE_K]
+            near = ", ".join(f"{t} {s:.2f}" for t, s in top)
+            if top[0][1] < NN_FLOOR:
+                return DifficultyLabel(
+                    clip_id, 1, "stand", ["stand"],
+                    rationale=f"no recognised action; nearest exemplars too far ({near}) → conservative level 1",
+                    backend="offline", subdimensions=_loads(["stand"]),
+                    fallback_reason=f"nn_weak: no action recognised and no exemplar within cos {NN_FLOOR} ({near}); "
+                                    "conservative default level 1 (stand)")
+            tag = nn_vote(top)
+            reason = (f"nn_nearest: no action recognised; median level of the {len(top)} nearest MiniLM exemplars "
+                      f"({near}) → {tag}")
+            return DifficultyLabel(
+                clip_id, ACTION_TABLE[tag].level, tag, [tag],
+                rationale=f"no recognised action in any caption → nearest exemplars ({near}): median level "
+                          f"{ACTION_TABLE[tag].level} ({tag})",
+                backend="offline", fallback_reason=reason, subdimensions=_loads([tag]))
+        kind = "no_action_words" if not texts else "no_action"
+        return DifficultyLabel(
+            clip_id, 1, "stand", ["stand"],
+            rationale="no recognised action in any caption → conservative default level 1 (stand), flagged",
+            backend="offline", fallback_reason=f"{kind}: no recognised action and no nearest-exemplar fallback "
+                                               f"({'no content words' if not texts else 'encoder disabled'}); "
+                                               "default level 1 (stand)",
+            subdimensions=_loads(["stand"]))
 
 
 def _text(c: Caption | str) -> str:
@@ -171,11 +259,22 @@ def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tupl
     spans = {(c.start, c.end) for c, p in zip(caps, per_cap, strict=True) if not c.whole_clip and p}
     if len(spans) >= 2:
         return len(spans), f"{len(spans)} captioned time spans"
-    counts = sorted(len(p) for c, p in zip(caps, per_cap, strict=True) if c.whole_clip and p)
+    counts = sorted(_count(p) for c, p in zip(caps, per_cap, strict=True) if c.whole_clip and p)
     if not counts:
-        counts = sorted(len(p) for p in per_cap if p)
+        counts = sorted(_count(p) for p in per_cap if p)
     n = counts[len(counts) // 2]
     return n, f"median of per-caption counts {counts}"
+
+
+def _count(prims: list[Primitive]) -> int:
+    """Primitives of one caption for the composition rule (paper appendix "Description aggregation": the
+    number of the components that remain besides the primary). Stated repetitions count as components
+    of a composite ("jumps twice, then spins": 3), but a lone repeated action stays one primitive
+    ("jumps three times": a repetitive single-phase motion, paper "Motor Planning Load"; the procedural
+    library's jump clips)."""
+    if len({p.tag for p in prims}) < 2:
+        return len(prims)
+    return sum(p.count for p in prims)
 
 
 def _components(caps: list[Caption], per_cap: list[list[Primitive]], primary: str, n: int) -> list[str]:
