@@ -108,8 +108,8 @@ def test_label_stage_reports_each_human_set_and_fallbacks(motions, tmp_path):
     """Each ``label.human_eval`` entry is its own metrics entry (exact, ±1, n, fallbacks with reasons), as the
     independent held-out set ``human_holdout_v2`` is in params.yaml; a fixture stands in for the real file."""
     v2 = tmp_path / "holdout_v2.csv"
-    v2.write_text("text,level,primary_action\na person jumps three times,6,jump\nsomeone hops along the path,7,"
-                  "jump_forward\nthe man ponders the meaning of life,1,stand\n")
+    v2.write_text("text,level,primary_action\na person jumps three times,6,jump\nsomeone hops along the path,6,"
+                  "jump\nthe man ponders the meaning of life,1,stand\n")
     dev = tmp_path / "dev.csv"
     dev.write_text("text,level\na person walks forward,2\n")
     params = {"backend": "offline", "human_eval": {"human_dev": str(dev), "human_holdout_v2": str(v2)}}

@@ -38,7 +38,7 @@ IRREGULAR: dict[str, str] = {
     "crept": "creep", "shook": "shake", "began": "begin", "came": "come", "hung": "hang", "sprang": "spring",
     "sprung": "spring", "feet": "foot", "tries": "try", "dove": "dive", "hid": "hide", "stuck": "stick",
     "backwards": "backward", "forwards": "forward", "afterwards": "afterward", "upwards": "upward",
-    "downwards": "downward", "towards": "toward",
+    "downwards": "downward", "towards": "toward", "skis": "ski",
 }
 
 
@@ -84,6 +84,8 @@ PHRASES: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("on", "the", "spot"), ("in", "place")), (("on", "one", "spot"), ("in", "place")),
     (("over", "and", "over"), ("repeatedly",)), (("again", "and", "again"), ("repeatedly",)),
     (("time", "and", "again"), ("repeatedly",)), (("time", "after", "time"), ("repeatedly",)),
+    # named exercises decomposed into their usual primitives (R23): burpee = squat + plank + jump
+    (("burpee",), ("squat", ",", "plank", ",", "jump")), (("burpees",), ("squat", ",", "plank", ",", "jump")),
 )
 
 
@@ -165,7 +167,9 @@ def _spec(tag: str, level: int, loads: tuple[float, float, float, float], sided:
                       description)
 
 
-_LOCO = "walk|stroll|amble|pace|march|stride|step|go|wander|saunter|trudge|shuffle|tiptoe|limp|strut|travel|stagger"
+_LOCO = "walk|stroll|amble|pace|march|stride|step|go|wander|saunter|trudge|shuffle|strut|travel"
+#: Altered gaits (rule R4): their own action, never a plain walk.
+_ODD = "limp|stagger|tiptoe|hobble|waddle|sneak|prowl"
 _LOCO_M = _LOCO + "|move"
 
 #: tag → spec. Levels follow the taxonomy table (Easy 1–4, Medium 5–7, Hard 8–10, Incompatible 11,
@@ -175,20 +179,24 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("stand", 1, (0.05, 0.0, 0.1, 0.0), False,
           "stand; stand still; stand in place; stand idle; stand there; remain still; stay still; stay in place;"
           "keep still; be still; remain stationary; stay put; idle; do nothing; stand motionless; hold still;"
-          "remain stand; stand around; wait; pause; stop; freeze; stand upright; stand straight; stance; on guard;"
-          "get into * stance|guard|position", "standing still (also a stance: boxing, fighting, ready)"),
+          "remain stand; stand around; stand upright; stand straight; stance; on guard;"
+          "get into * stance|guard|position; t pose; strike * pose|stance|posture; take * stance|pose", "standing still (also a stance: boxing, fighting, ready)"),
+    _spec("pause", 1, (0.05, 0.0, 0.1, 0.0), False, "wait; pause; stop; freeze; halt; come to a stop",
+          "pausing / stopping (not a primitive, rule R22)"),
     _spec("stand_up", 1, (0.1, 0.05, 0.15, 0.0), False,
           "stand up; stand back up; get up; get back up; rise; rise up; return to stand; come back up;"
-          "straighten up", "standing back up"),
+          "straighten up; return to * start|starting|original|initial|neutral|rest|resting position|pose|stance|posture;"
+          "return to * start|starting|original|initial|neutral|rest; lower * arm|arms|hand|hands; put * arm|arms|hand|hands down;"
+          "bring * arm|arms|hand|hands down; arm|arms|hand|hands down; get up after", "returning to the previous posture (not a primitive, rule R22)"),
     _spec("raise_arm", 1, (0.1, 0.05, 0.05, 0.0), True,
-          "raise|lift|put|hold|stretch|throw|extend|bring arm|hand|arms|hands;"
+          "raise|lift|put|hold|stretch|extend|bring arm|hand|arms|hands;"
           "raise|lift|put|hold|throw|bring * arm|hand|up|overhead; hand|arm|arms up; arm|arms overhead;"
-          "reach up|upward|overhead; reach for * sky|ceiling|air|star|stars; reach; reach out; raise; put * up; hold up; t pose", "raising one or both arms"),
+          "reach up|upward|overhead; reach for * sky|ceiling|air|star|stars; reach; reach out; raise; put * up; hold up", "raising one or both arms"),
     _spec("wave", 1, (0.1, 0.05, 0.05, 0.0), True, "wave; wave hello|goodbye|bye; wave * hand|arm", "waving"),
     _spec("clap", 1, (0.1, 0.1, 0.05, 0.0), False, "clap; applaud; clap * hand; high five", "clapping"),
     _spec("point", 1, (0.1, 0.0, 0.05, 0.0), True, "point; point * finger", "pointing"),
     _spec("gesture", 1, (0.1, 0.05, 0.05, 0.0), True,
-          "gesture; shrug; nod; salute; scratch; drink; eat; talk; beckon; shake * hand|fist|head; flap * arm;"
+          "gesture; move * arm|arms|hand|hands; shrug; nod; salute; scratch; drink; eat; talk; beckon; shake * hand|fist|head; flap * arm;"
           "cross * arm; arm|arms cross|fold; blow * kiss; check * wristwatch|time|phone; hug; clasp; rub; fold * arm; wipe; brush; comb; conduct; flex; stir; knock; type;"
           "tap; adjust; check * watch; answer * phone; hold * phone; swing * bat|club|racket|racquet|sword|axe|hammer|golf;"
           "play * guitar|piano|drum|drums|violin|instrument|trumpet; air guitar; mime; juggle; sweep; mop; paint;"
@@ -200,19 +208,25 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "punching"),
     _spec("stretch", 1, (0.1, 0.0, 0.1, 0.0), True,
           "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
-          "twist * torso|waist|upper; twist", "stretching"),
-    _spec("sway", 1, (0.1, 0.1, 0.15, 0.0), False, "sway; rock; shift * weight; lean; wobble in place; wiggle; jiggle; shake * hip|hips|body|booty",
-          "swaying in place"),
+          "arm stretch", "stretching (arms / shoulders)"),
+    _spec("sway", 2, (0.15, 0.1, 0.2, 0.0), False, "sway; rock; shift * weight; weight shift; lean; wobble in place; wiggle; jiggle;"
+          "shake * hip|hips|body|booty; twist * torso|waist|upper|body|trunk|hip|hips; twist; side bend; bend * side|sideway;"
+          "rotate * torso|trunk|upper body", "swaying / leaning / torso twist in place (rule R2)"),
     # --- Easy: basic locomotion and bending (2–4)
     _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
           "bow; bend|lean * forward|over|down|backward|back|sideway; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
     _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
           "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground", "picking something up"),
-    _spec("throw", 2, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch; roll * ball", "throwing"),
+    _spec("throw", 1, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch; roll * ball", "throwing"),
     _spec("walk", 2, (0.2, 0.2, 0.3, 0.0), False,
-          f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away|around|about; {_LOCO_M} in place;"
-          "take * step; step forward; march in place; walk in place; waddle; lumber; plod; sneak; prowl; creep forward; approach; cross; stomp; hike; proceed;"
+          f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away; {_LOCO_M} in place;"
+          "take * step; step forward; march in place; walk in place; lumber; plod; approach; cross; stomp; hike; proceed;"
           "advance; leave; exit; enter; continue forward", "walking forward"),
+    _spec("odd_gait", 4, (0.4, 0.3, 0.45, 0.0), False,
+          f"{_ODD}; {_ODD} forward|across|along|ahead|around; on tiptoe|tiptoes|toe|toes; creep forward; creep along;"
+          "crouch walk; crouched walk; walk * crouch|crouched|hunched; heel to toe; heel toe; walk * like * zombie|drunk|penguin|robot|duck;"
+          "zombie walk; stiff legged; limp * leg; drag * leg|foot; stumble forward|along|across|around|ahead;"
+          "drunken walk|stagger", "altered gait: limp, stagger, tiptoe, sneak, zombie walk (rule R4)"),
     _spec("squat", 3, (0.3, 0.2, 0.35, 0.0), False,
           "squat; squat down; deep knee bend; bend * knee; do * squat; lower * hips; horse stance|stand|pose;"
           "horse ride|riding stance; sumo stance|squat|pose; goblet squat; wall sit", "squatting (also a squat stance)"),
@@ -227,7 +241,7 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "take * step * to the side|sideway|left|right; lateral * step|shuffle|walk; laterally; grapevine;"
           "slide * to the left|right|side; slide sideway|left|right|laterally; crossover step", "walking sideways"),
     _spec("circle", 4, (0.4, 0.3, 0.4, 0.0), True,
-          f"{_LOCO}|move * circle|circles|loop|curve|arc; figure eight|8; zigzag; zig zag; winding|curved|curving|meandering|circular path|route|trail|road; {_LOCO}|run|jog|move|go around * table|chair|tree|pole|pillar|column|post|cone|bench|car|desk; {_LOCO} while turn;{_LOCO} while rotate;"
+          f"{_LOCO}|move * circle|circles|loop|curve|arc; {_LOCO_M} around|about|round; move about; figure eight|8; zigzag; zig zag; winding|curved|curving|meandering|circular path|route|trail|road; {_LOCO}|run|jog|move|go around * table|chair|tree|pole|pillar|column|post|cone|bench|car|desk; {_LOCO} while turn;{_LOCO} while rotate;"
           f"{_LOCO} * while turn; along|in|around * curve|circle|arc|loop; circle around; circle; go round; walk round; {_LOCO} * in a curve", "walking in a circle / while turning"),
     # --- Medium (5–7)
     _spec("walk_backward", 5, (0.45, 0.45, 0.5, 0.0), False,
@@ -236,24 +250,25 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing; warrior pose|stance|position|one|two|three|1|2|3; lunge pose|stance",
           "lunging (also a lunge pose)"),
     _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
-          "jog; jog in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog; high knee;"
+          "jog; jog in place; run in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog; high knee;"
           "high knees", "jogging (also high knees)"),
-    _spec("balance", 5, (0.35, 0.4, 0.7, 0.0), True,
+    _spec("balance", 2, (0.3, 0.3, 0.6, 0.0), True,
           "stand|balance|hold on one|a|single leg|foot; stand|balance|hold|remain on * left|right|one|single leg|foot;"
           "balance; one leg stand; flamingo; raise|lift * knee;"
           "knee up; lift|raise * leg; tree pose; stork stand|pose; flamingo pose|stand; arabesque; crane pose",
           "balancing on one leg (also a one-leg pose)"),
     _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
-          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away; run in place; charge;"
+          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away; charge;"
           "bolt; flee; scurry; gallop; hurry", "running"),
     _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
-          "jump; jump up; jump in place; jump|hop|bounce up and down; jump * backward|sideway|side to side; hop; bounce; spring; jumping jack; star jump;"
+          "jump; jump up; jump in place; jump|hop|bounce up and down; hop; hop * forward|along|across|ahead; bounce; spring; jumping jack; star jump;"
           "skip; jump rope; skip rope; vertical jump; tuck jump; bunny hop; pogo; hopscotch", "jumping / hopping / skipping"),
     _spec("kick", 6, (0.55, 0.6, 0.7, 0.0), True,
           "kick; swing|fling|throw * leg|foot; high kick; jump|jumping|flying|jumped kick; roundhouse; front kick; side kick; karate kick;"
-          "kick * ball; punt", "kicking"),
+          "kick * ball; punt", "kicking (library level 6; rulebook R5 says 5)"),
     _spec("jump_forward", 7, (0.65, 0.75, 0.75, 0.0), False,
-          "jump|hop|spring|bound * forward|ahead|across|far|distance|onward|along; hop down the|a; long jump; broad jump; leap;"
+          "jump|spring|bound * forward|ahead|across|far|distance|onward|along; long jump; broad jump; leap;"
+          "jump|hop * backward|sideway|sideways|laterally|back; jump|hop * side to side; jump * half turn|180|halfway;"
           "bound; jump * gap; triple jump; standing jump", "jumping forward"),
     # --- Hard (8–10)
     _spec("crouch", 8, (0.6, 0.5, 0.7, 0.0), False,
@@ -265,17 +280,19 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "crawl; creep; on all four|fours; on hand and knee; army crawl; commando crawl; slither;"
           "drag * self; crab walk; bear crawl; on hand and foot", "crawling"),
     _spec("sit", 8, (0.55, 0.4, 0.6, 0.0), False,
-          "sit; sit down; sit on * floor|ground; take a seat; squat to sit; cross legged; the splits; do * splits; split",
+          "sit on * floor|ground|mat|grass; sit down on|onto * floor|ground|mat|grass; cross legged; sit cross legged; the splits; do * splits; split;"
+          "sit back on * heel|heels",
           "sitting on the floor (also the splits)"),
     _spec("lie_down", 8, (0.6, 0.4, 0.55, 0.0), False,
           "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl; push up; pushup;"
-          "plank; sit up; situp; push|sit ups; burpee; get|stand|rise up from|off * floor|ground; fall; fall down; trip;"
-          "collapse; stumble",
-          "low posture / getting up / falling"),
+          "plank; sit up; situp; push|sit ups; get|stand|rise up from|off * floor|ground; fall; fall down; trip;"
+          "roll over; log roll; roll; roll on * ground|floor|side|back; roll * side to side;"
+          "collapse; stumble", "low posture / getting up / falling / log roll (rule R8)"),
     _spec("spin", 9, (0.75, 0.7, 0.85, 0.0), True,
           "spin; twirl; pirouette; whirl; spin around; fast spin; spin in place;"
           "turn round and round; turn around and around; spin quickly; twirl around;"
-          "pirouette * toe", "spinning fast"),
+          "pirouette * toe; spin|spinning|turning|tornado|360|spin hook kick; spinning * kick; jump * 360|full turn|full spin|full rotation|full circle;"
+          "360 jump", "spinning fast (also a spinning kick, a jump with a full turn)"),
     _spec("dance", 10, (0.85, 0.75, 0.8, 0.0), False,
           "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; breakdance; moonwalk; tap dance;"
           "cha cha; foxtrot; rumba; samba; macarena; shimmy; twerk; jive; swing dance; do * dance; dance move;"
@@ -286,11 +303,11 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "walk|move|balance on * hand|hands; headstand; head stand; kip up; back walkover; walkover",
           "cartwheel / handstand"),
     _spec("backflip", 10, (0.95, 0.9, 0.95, 0.0), False,
-          "backflip; back flip; flip; frontflip; front flip; somersault; backward somersault; flip backward;"
-          "back tuck; aerial", "flip / somersault"),
-    _spec("roll", 10, (0.85, 0.7, 0.85, 0.0), True,
-          "roll; forward roll; backward roll; roll over; roll on * ground|floor; tumble; log roll; barrel roll;"
-          "dive roll; shoulder roll",
+          "backflip; back flip; flip; frontflip; front flip; flip backward; side flip; somersault * air;"
+          "back tuck; aerial; butterfly kick; butterfly twist", "flip / aerial (butterfly kick)"),
+    _spec("roll", 9, (0.8, 0.65, 0.8, 0.0), True,
+          "forward roll; backward roll; back roll; front roll; roll forward|backward; somersault; backward somersault;"
+          "forward somersault; tumble; barrel roll; dive roll; shoulder roll; do * roll",
           "rolling on the ground"),
     # --- Incompatible: external structure (11)
     _spec("stairs", 11, (0.6, 0.6, 0.7, 1.0), False,
@@ -311,19 +328,23 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("prop", 11, (0.5, 0.5, 0.5, 1.0), True,
           "chair; bench; sofa; couch; bed; doorway; push * cart|door|box|wall|object|table;"
           "pull * rope|door|cart|object; carry; lift * box|weight|object|bag; swing on; ride; bike; bicycle;"
-          "skate; skateboard; ski; surf; snowboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar;"
+          "skateboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar; sit; sit down; take a seat;"
+          "have a seat; seat; stool; hang from|on; hang; pull ups; pullup; pullups; do * pull up|pullup|chin up; chin ups;"
           "drive; treadmill; seesaw; trampoline; hula hoop; row * boat|canoe|kayak; rowing machine; dumbbell; barbell;"
           "kettlebell; ride * horse; horseback; pommel horse; rocking horse; on * horse;"
           "open * door; close * door", "external structure / prop"),
     # --- Infeasible under gravity (12)
+    _spec("skate", 12, (0.7, 0.6, 0.8, 1.0), False,
+          "skate; ice skate; ski; surf; snowboard; figure skate; rollerblade; glide on * ice",
+          "ice skating / skiing / surfing (rule R12)"),
     _spec("swim", 12, (0.8, 0.5, 0.5, 1.0), False,
           "swim; breaststroke; backstroke; butterfly stroke; front crawl; doggy paddle; dog paddle; freestyle;"
           "paddle; tread water; underwater; scuba; snorkel; dive into|in * water|pool|lake|sea|ocean|river; dive in;"
           "dive underwater; float in * water; swimming stroke; freestyle stroke|swim",
           "swimming"),
     _spec("fly", 12, (0.8, 0.5, 0.5, 1.0), False,
-          "fly; flap * wing|wings; flap * like * bird; like a bird; soar; levitate;"
-          "hover; glide through * air; float * air|midair; take off into * air; superhero flight",
+          "fly; flap * wing|wings; soar; levitate; float; zero gravity; weightless; weightlessness; hover;"
+          "glide through * air; float * air|midair; take off into * air; superhero flight",
           "flying"),
 )}
 
@@ -382,11 +403,12 @@ def compiled_patterns() -> tuple[Pattern, ...]:
 #: "squats down and stands up" is squat.
 ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
     "circle": "walk turn sidestep",
-    "walk_backward": "walk",
+    "walk_backward": "walk circle",
     "sidestep": "walk",
     "lunge": "walk stand_up",
-    "jog": "walk run",
-    "run": "walk",
+    "jog": "walk run circle sidestep walk_backward",
+    "run": "walk circle sidestep walk_backward",
+    "odd_gait": "walk crouch circle",
     "jump": "walk",
     "jump_forward": "jump walk run",
     "kick": "balance raise_arm",
@@ -399,6 +421,7 @@ ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
     "kneel": "walk stand_up crouch bow",
     "crawl": "kneel crouch walk",
     "sit": "walk bow",
+    "prop": "walk bow squat",
     "lie_down": "sit walk",
     "spin": "turn circle",
     "sway": "sidestep",
@@ -410,7 +433,6 @@ ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
     "platform": "walk jump balance",
     "obstacle": "walk balance jump jump_forward run platform",
     "beam": "walk balance",
-    "prop": "walk",
     "swim": "raise_arm gesture stretch walk",
     "fly": "gesture raise_arm jump run stretch",
 }.items()}
@@ -433,6 +455,7 @@ class ActionHit:
     words: str  # the caption words that triggered it
     negated: bool = False
     count: int = 1  # repetitions stated in the caption ("three times", "a few squats"; :func:`repetitions`)
+    bonus: int = 0  # path / direction modifier of a gait (rule R16): +1, capped at the group's top
 
     @property
     def qualified(self) -> str:
@@ -441,7 +464,16 @@ class ActionHit:
 
     @property
     def level(self) -> int:
-        return ACTION_TABLE[self.tag].level
+        return modified_level(self.tag, self.bonus)
+
+
+def modified_level(tag: str, bonus: int) -> int:
+    """Base level of ``tag`` raised by a gait modifier (R16: at most +1, never past the top of its group)."""
+    base = ACTION_TABLE[tag].level
+    if not bonus or base >= 11:
+        return base
+    top = 4 if base <= 4 else 7 if base <= 7 else 10
+    return min(base + 1, top)
 
 
 def _mark_boundaries(keys: list[str]) -> list[bool]:
@@ -590,7 +622,9 @@ def _merged(a: ActionHit, b: ActionHit) -> ActionHit | None:
     else:
         return None
     side = (keep.side or a.side or b.side) if ACTION_TABLE[keep.tag].sided else None
-    return ActionHit(keep.tag, side, a.clause, a.start, b.end, f"{a.words} … {b.words}")
+    other = b if keep is a else a
+    bonus = max(a.bonus, b.bonus, int(keep.tag in BONUS_GAITS and other.tag in PATH_TAGS and other.tag != keep.tag))
+    return ActionHit(keep.tag, side, a.clause, a.start, b.end, f"{a.words} … {b.words}", bonus=bonus)
 
 
 def merge_hits(text: str, hits: list[ActionHit]) -> list[ActionHit]:
@@ -699,10 +733,95 @@ def repetitions(text: str, hits: list[ActionHit]) -> list[int]:
     return [1 if h.tag in REVOLUTIONS else c for h, c in zip(hits, counts, strict=True)]
 
 
+# ----------------------------------------------------------------------------------------------
+# rulebook modifiers (docs/labels.md, rules R15-R20 of tests/data/human_captions_holdout_v2.md)
+# ----------------------------------------------------------------------------------------------
+
+#: Gaits a path or direction modifier raises by one level (R16): jog 5 -> 6, run 6 -> 7, walk backward 5 -> 6.
+BONUS_GAITS = frozenset({"jog", "run", "walk_backward"})
+#: Actions that, merged into a gait, are its path / direction modifier rather than a primitive of their own.
+PATH_TAGS = frozenset({"circle", "sidestep", "walk_backward"})
+#: Path words (R4 / R16) and direction words (sideways, backward) in a gait's clause.
+PATH_WORDS = frozenset(lemma(w) for w in (
+    "circle circles curve curving arc loop zigzag zig around round backandforth upanddown winding meander "
+    "meandering serpentine").split())
+DIRECTION_WORDS = frozenset(lemma(w) for w in "sideways sideway laterally backward reverse side".split())
+_BACKWARD_WORDS = frozenset(lemma(w) for w in "backward reverse".split())
+#: Gaits a turn can reverse (R16: "walks forward, turns around and walks back" is one walk with a path).
+REVERSIBLE_GAITS = frozenset({"walk", "odd_gait", "jog", "run", "walk_backward"})
+#: Cues of a mimed action (R20): an 11/12 action after one of them in its clause is only a gesture.
+MIME_CUES = frozenset(lemma(w) for w in "pretend mime imitate mimic simulate fake act".split())
+_AS_IF = (lemma("as"), lemma("if")), (lemma("as"), lemma("though"))
+#: "a step" / "one step" / "two steps" (R17): a step (level 2) in any direction.
+_FEW_STEPS = frozenset(lemma(w) for w in "a an one two single couple pair 1 2".split())
+_STEP = frozenset(lemma(w) for w in ("step", "steps", "stride", "pace"))
+#: Not primitives for the composition count (R22): pauses and returning to the previous posture.
+NOT_COUNTED = frozenset({"pause", "stand_up"})
+
+
+def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
+    """R20 mime, R17 one or two steps, R16 path / direction modifiers and turn reversals, on merged hits."""
+    cids = clause_ids(keys)
+    out: list[ActionHit] = []
+    for h in hits:
+        before = keys[max(0, h.start - 8):h.start]
+        same = [k for k, c in zip(keys[:h.start], cids[:h.start], strict=True) if c == h.clause][-6:]
+        # R20: a mimed 11/12 action is labelled by the body motion (a gesture while standing)
+        if ACTION_TABLE[h.tag].level >= 11 and (
+                any(k in MIME_CUES for k in before)
+                or any(tuple(same[i:i + 2]) in _AS_IF for i in range(len(same) - 1))):
+            out.append(replace(h, tag="gesture", side=None, bonus=0))
+            continue
+        # R17: one or two steps in any direction are a step (level 2)
+        if h.tag in {"walk_backward", "sidestep", "circle", "walk"}:
+            lo = max(0, h.start - 3)
+            win = keys[lo:h.end]
+            if any((k in _STEP and j > 0 and win[j - 1] in _FEW_STEPS) or
+                   (k in _STEP and j > 1 and win[j - 2] in _FEW_STEPS and win[j - 1] in {lemma("single"), lemma("small"),
+                                                                                         lemma("big"), lemma("of")})
+                   for j, k in enumerate(win)):
+                out.append(replace(h, tag="walk", side=None, bonus=0))
+                continue
+        # R16: path / direction words in a gait's clause
+        clause = {k for k, c in zip(keys, cids, strict=True) if c == h.clause}
+        if h.tag in ("walk", "odd_gait") and clause & PATH_WORDS:
+            h = replace(h, tag="circle" if h.tag == "walk" else h.tag)
+        elif h.tag in ("jog", "run") and clause & (PATH_WORDS | DIRECTION_WORDS):
+            h = replace(h, bonus=1)
+        elif h.tag == "walk_backward" and clause & PATH_WORDS:
+            h = replace(h, bonus=1)
+        out.append(h)
+    # R16: a turn between two legs of the same gait reverses it (a path), it is no primitive of its own
+    i = 0
+    while i + 2 < len(out):
+        a, t, b = out[i:i + 3]
+        if t.tag == "turn" and a.tag == b.tag and a.tag in REVERSIBLE_GAITS:
+            tag = "circle" if a.tag == "walk" else a.tag
+            bonus = 1 if tag in BONUS_GAITS else 0
+            out[i:i + 3] = [ActionHit(tag, None, a.clause, a.start, b.end, f"{a.words} … {t.words} … {b.words}",
+                                      bonus=max(bonus, a.bonus, b.bonus))]
+            continue
+        i += 1
+    # R7 / R9: a jump with a half turn is 7, with a full turn 9 (not a jump + a turn)
+    i = 0
+    while i + 1 < len(out):
+        a, t = out[i:i + 2]
+        if a.tag in ("jump", "jump_forward") and t.tag in ("turn", "spin") and _boundary_strength(keys, a.end, t.start) < 2:
+            tail = set(keys[t.start:min(len(keys), t.end + 4)]) | set(keys[a.end:t.start])
+            if tail & {lemma(w) for w in ("half", "halfway", "180")}:
+                out[i:i + 2] = [ActionHit("jump_forward", None, a.clause, a.start, t.end, f"{a.words} … {t.words}")]
+                continue
+            if t.tag == "spin" or tail & {lemma(w) for w in ("full", "360", "complete", "whole")}:
+                out[i:i + 2] = [ActionHit("spin", None, a.clause, a.start, t.end, f"{a.words} … {t.words}")]
+                continue
+        i += 1
+    return out
+
+
 def caption_primitives(text: str) -> list[ActionHit]:
-    """:func:`find_actions` followed by :func:`merge_hits`, with :func:`repetitions` in ``count``: the
-    caption's ordered primitive actions."""
-    hits = merge_hits(text, find_actions(text))
+    """:func:`find_actions` followed by :func:`merge_hits` and the rulebook modifiers (:func:`_apply_rulebook`),
+    with :func:`repetitions` in ``count``: the caption's ordered primitive actions."""
+    hits = _apply_rulebook(normalize(text), merge_hits(text, find_actions(text)))
     return [h if c == 1 else replace(h, count=c) for h, c in zip(hits, repetitions(text, hits), strict=True)]
 
 

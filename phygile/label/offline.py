@@ -12,7 +12,7 @@ Reads all captions of a clip together:
    caption that splits a gesture in two ("raises a hand and waves"), unlike the max. When the clip
    also carries time-span captions (HumanML3D sub-spans, the synthetic library's segments), each
    distinct span that names an action is one primitive and that count wins when it is ≥ 2;
-   A caption's count includes its stated repetitions when it names ≥ 2 distinct actions (:func:`_count`);
+   a caption's count is its number of different actions (rulebook R13 / R14 / R22, :func:`_count`);
 4. level = :func:`phygile.label.taxonomy.compose_level` (primary level, number of primitives).
 
 No label is a silent default: one that rests on the encoder, or on no recognised action at all, carries a
@@ -33,12 +33,14 @@ from phygile.data.motion import Caption
 from phygile.label.exemplars import EXEMPLARS
 from phygile.label.lexicon import (
     ACTION_TABLE,
+    NOT_COUNTED,
     ActionHit,
     caption_primitives,
     clause_ids,
     clause_texts,
     find_actions,
     lemma,
+    modified_level,
     normalize,
     tokenize,
 )
@@ -81,6 +83,7 @@ class Primitive:
     words: str
     source: str  # "lexicon" | "nn:<cosine>"
     count: int = 1  # stated repetitions ("three times"), :func:`phygile.label.lexicon.repetitions`
+    bonus: int = 0  # gait path / direction modifier (rule R16), :func:`phygile.label.lexicon.modified_level`
 
     @property
     def qualified(self) -> str:
@@ -88,7 +91,7 @@ class Primitive:
 
     @property
     def level(self) -> int:
-        return ACTION_TABLE[self.tag].level
+        return modified_level(self.tag, self.bonus)
 
 
 @lru_cache(maxsize=4096)
@@ -153,7 +156,7 @@ class OfflineLabeler:
         cids = clause_ids(normalize(text))
         covered = {cids[j] for h in find_actions(text, include_negated=True) for j in range(h.start, h.end)}
         items: list[tuple[int, int, Primitive]] = [
-            (h.clause, h.start, Primitive(h.tag, h.side, h.words, "lexicon", h.count)) for h in hits]
+            (h.clause, h.start, Primitive(h.tag, h.side, h.words, "lexicon", h.count, h.bonus)) for h in hits]
         if self.use_nn:
             # a caption the lexicon already explains needs a closer neighbour for its leftover clauses
             threshold = max(self.nn_threshold, NN_THRESHOLD_WITH_LEXICON) if hits else self.nn_threshold
@@ -180,24 +183,26 @@ class OfflineLabeler:
         per_cap = [self.caption_actions(c.text) for c in caps]
         support: dict[str, int] = {}
         first: dict[str, int] = {}
+        lv: dict[str, int] = {}  # level per tag: the highest of its hits (a gait with a path modifier, R16)
         order = 0
         for prims in per_cap:
             for tag in dict.fromkeys(p.tag for p in prims):
                 support[tag] = support.get(tag, 0) + 1
             for p in prims:
+                lv[p.tag] = max(lv.get(p.tag, 0), p.level)
                 if p.tag not in first:
                     first[p.tag] = order
                     order += 1
         if not support:
             return self._unrecognised(clip_id, caps)
-        primary = max(support, key=lambda t: (ACTION_TABLE[t].level, support[t], -first[t]))
+        primary = max(support, key=lambda t: (lv[t], support[t], -first[t]))
         n, how = _num_primitives(caps, per_cap)
-        level = compose_level(ACTION_TABLE[primary].level, n)
+        level = compose_level(lv[primary], n)
         components = _components(caps, per_cap, primary, n)
         trig = "; ".join(dict.fromkeys(
             f"{p.tag}←'{p.words}'{'' if p.source == 'lexicon' else ' (' + p.source + ')'}"
             for prims in per_cap for p in prims))
-        rationale = (f"{trig}. Primary {primary} (level {ACTION_TABLE[primary].level}, in {support[primary]}/"
+        rationale = (f"{trig}. Primary {primary} (level {lv[primary]}, in {support[primary]}/"
                      f"{len(caps)} captions); {n} primitive(s) ({how}) → compose_level = {level}")
         fallback = None
         if not any(p.tag == primary and p.source == "lexicon" for prims in per_cap for p in prims):
@@ -267,14 +272,14 @@ def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tupl
 
 
 def _count(prims: list[Primitive]) -> int:
-    """Primitives of one caption for the composition rule (paper appendix "Description aggregation": the
-    number of the components that remain besides the primary). Stated repetitions count as components
-    of a composite ("jumps twice, then spins": 3), but a lone repeated action stays one primitive
-    ("jumps three times": a repetitive single-phase motion, paper "Motor Planning Load"; the procedural
-    library's jump clips)."""
-    if len({p.tag for p in prims}) < 2:
-        return len(prims)
-    return sum(p.count for p in prims)
+    """Primitives of one caption for the composition rule (rulebook R13 / R14 / R22): the number of
+    *different* actions. Repetition never adds a primitive ("jumps twice, then waves": 2; "walks, then walks
+    again": 1), and pauses or returning to the previous posture (:data:`NOT_COUNTED`) are not counted. One
+    exception keeps the procedural library's ground truth: an action that comes back after a different one is a
+    new segment ("walks, then jumps, then walks": 3, library composites; docs/labels.md, conflicts)."""
+    tags = [p.tag for p in prims if p.tag not in NOT_COUNTED]
+    runs = sum(1 for i, t in enumerate(tags) if i == 0 or t != tags[i - 1])
+    return max(1, runs)
 
 
 def _components(caps: list[Caption], per_cap: list[list[Primitive]], primary: str, n: int) -> list[str]:

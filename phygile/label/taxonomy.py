@@ -16,10 +16,9 @@ contextual / environmental constraint.
 Composition rule (paper appendix "Description aggregation"): the primary action (the most
 essential or most difficult primitive) sets the base level; each clip with ≥ 3 primitives gains
 +1, capped at the top of the base level's group (Easy 4, Medium 7, Hard 10). 11 and 12 are never
-adjusted. The procedural library's ground truth uses the same rule. Stated repetitions ("twice", "three
-times", "a few squats", "back and forth") are components of a composite (≥ 2 distinct actions), while a lone
-repeated action stays one primitive — a repetitive single-phase motion (paper, "Motor Planning Load"), as the
-library's "jumps in place three times" clips (level 6); see :func:`phygile.label.lexicon.repetitions`.
+adjusted. The procedural library's ground truth uses the same rule. The written labeling specification is the
+rulebook R1–R23 (docs/labels.md): primitives are *different* actions (R13); repetition ("twice", "three times",
+"again") never adds one (R14); pauses and returning to the previous posture are not counted (R22).
 """
 
 from __future__ import annotations
