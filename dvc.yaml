@@ -439,6 +439,49 @@ stages:
       - metrics/export_onnx.json:
           cache: false
 
+  previews:
+    cmd: python stages/previews.py --model models/gen/ours --rollouts rollouts --clips metrics/tracking_clips.json --out metrics/previews
+    deps:
+      - stages/previews.py
+      - models/gen/ours
+      - rollouts
+      - metrics/tracking_clips.json
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
+      - phygile/asfo/mirror.py
+      - phygile/core
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/mirror.py
+      - phygile/data/motion.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/mirror.py
+      - phygile/features/stats.py
+      - phygile/gen
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mcap_log.py
+      - phygile/gmt/motion_lib.py
+      - phygile/robot
+      - phygile/sim/__init__.py
+      - phygile/sim/state.py
+      - phygile/viz
+    params:
+      - previews
+      - robot
+      - gmt
+    outs:
+      - metrics/previews:
+          cache: false     # the contact sheets are committed (README, docs/previews.md)
+
 plots:
   - tag_frequency:
       template: bar_horizontal

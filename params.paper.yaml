@@ -279,3 +279,26 @@ eval_tracking:            # test-split tracking metrics + MCAP rollouts
   seed: 0
   nthread: 0
   torch_threads: 1
+
+previews:                 # contact sheets metrics/previews/*.png (docs/previews.md); needs headless GL
+  prompts:                # generated clips (models/gen/ours), one sheet each
+    - a person walks forward
+    - a person waves the right hand
+    - a person squats down and stands up
+  seconds: 3.0
+  guidance: 2.5
+  steps: 20               # DDIM steps
+  seed: 0
+  threads: 2              # torch threads of the generator (fixed: the sampled bytes depend on it)
+  tracked_clips: 3        # first clips of rollouts/<policy>.mcap (eval_tracking.mcap_clips of them exist)
+  policy: trained
+  frames: 6               # frames per sheet, spread evenly over the clip
+  width: 320              # pixels per frame
+  height: 240
+  azimuth: 135.0          # camera, degrees; it follows the pelvis (critically damped, zero lag)
+  elevation: -15.0
+  distance: 2.6           # m
+  shadows: true
+  contacts: true          # sole markers: green planted, red sliding
+  trail_s: 2.0            # fading root trail, seconds (0: none)
+  mesh_cell: 0.006        # m, vertex clustering of the render meshes (0: Menagerie's full 393k triangles)

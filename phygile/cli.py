@@ -2,6 +2,7 @@
 
     phygile generate "a person waves the left hand" --out wave.csv --render wave.gif
     phygile eval-tracking --policy models/gmt/policy.pt --out eval/       # tracking table + MCAP rollouts
+    phygile eval-tracking --out eval/ --render mp4                        # + eval/renders/<policy>_<clip>.mp4
     phygile eval-tracking --motions my_clips/*.csv --fps 60 --out eval/   # any motion files (one "unlabeled" row)
     phygile export-onnx --policy models/gmt/policy.pt --out policy.onnx
     phygile check-params params.paper.yaml                              # every section, dotted-key errors
@@ -54,14 +55,18 @@ def cmd_generate(args: argparse.Namespace) -> int:
     print(f"generate: {out.num_frames} frames at {args.fps:g} fps -> {args.out} (+ .npz features)")
     if args.render:
         from phygile.robot.render import RenderUnavailable, render_frames, write_animation
+        from phygile.viz.sheet import draw_caption
 
         try:
             every = max(1, round(args.fps / 25))
-            write_animation(render_frames(robot, out.qpos, every=every), args.render, args.fps / every)
+            frames = [draw_caption(f, f"“{args.text}”", f"t {k * every / args.fps:5.2f} s")
+                      for k, f in enumerate(render_frames(robot, out.qpos, every=every, fps=args.fps))]
+            for path in args.render:  # GIF and MP4 from the same frames
+                write_animation(frames, path, args.fps / every)
         except RenderUnavailable as e:
             print(f"generate: cannot render: {e}", file=sys.stderr)
             return 3
-        print(f"generate: rendered -> {args.render}")
+        print(f"generate: rendered -> {', '.join(args.render)}")
     return 0
 
 
@@ -82,7 +87,20 @@ def _external_clips(params: dict, paths: list[str], fps: float | None, robot) ->
     return res.clips
 
 
+def _render_target(value: str, out: Path) -> tuple[Path, str]:
+    """``--render`` of eval-tracking: an extension (``mp4``, ``.gif``) → ``OUT/renders/*.EXT``; else a folder
+    (MP4s)."""
+    ext = value.lower().lstrip(".")
+    if ext in ("mp4", "gif"):
+        return out / "renders", f".{ext}"
+    return Path(value), ".mp4"
+
+
 def cmd_eval_tracking(args: argparse.Namespace) -> int:
+    if args.render:
+        from phygile.core.gl import select_gl_backend
+
+        select_gl_backend()  # before mujoco is imported
     from phygile.gmt.config import GMTConfig
     from phygile.gmt.evaluate import UNLABELED, TrackingEvalConfig, evaluate_policy_file, load_eval_clips
     from phygile.sim.randomization import DomainRandConfig
@@ -108,6 +126,21 @@ def cmd_eval_tracking(args: argparse.Namespace) -> int:
     write_text(out / "tracking.md", table)
     print(table)
     print(f"eval-tracking: {len(clips)} clips -> {out}/tracking.{{json,md}}, tracking_clips.json, rollouts/")
+    if args.render:
+        from phygile.robot.render import MotionRenderer, RenderUnavailable
+        from phygile.viz.rollout import render_rollout_videos
+
+        folder, ext = _render_target(args.render, out)
+        names = [c["clip_id"] for c in per_clip["clips"]]
+        try:
+            with MotionRenderer(robot) as renderer:
+                written = [p for mcap in sorted((out / "rollouts").glob("*.mcap"))
+                           for p in render_rollout_videos(mcap, robot, gmt_cfg.tracked_bodies, names, folder, ext,
+                                                          renderer=renderer, prefix=f"{mcap.stem}_")]
+        except RenderUnavailable as e:
+            print(f"eval-tracking: cannot render: {e}", file=sys.stderr)
+            return 3
+        print(f"eval-tracking: {len(written)} side-by-side videos (robot vs reference ghost) -> {folder}/")
     return 0
 
 
@@ -136,6 +169,7 @@ def check_all_sections(params: dict) -> list[str]:
     from phygile.label.config import LabelParams, TagsParams
     from phygile.robot import G1Config
     from phygile.sim.randomization import DomainRandConfig
+    from phygile.viz.previews import PreviewsConfig
 
     def diffusion(p: dict) -> None:
         p = dict(p)
@@ -159,6 +193,7 @@ def check_all_sections(params: dict) -> list[str]:
         "train_diffusion": diffusion, "evaluator": evaluator, "eval_generation": EvalGenConfig.from_params,
         "gmt": GMTConfig.from_params, "domain_rand": DomainRandConfig.from_params,
         "train_gmt": GMTTrainConfig.from_params, "eval_tracking": TrackingEvalConfig.from_params,
+        "previews": PreviewsConfig.from_params,
     }
     for name in params:
         checks[name](params[name] or {})
@@ -192,7 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--fps", type=float, default=50.0, help="frame rate of the written CSV")
     s.add_argument("--out", required=True, help="mjlab 36-column CSV path")
-    s.add_argument("--render", default=None, help="also render to .gif (or .mp4 with imageio-ffmpeg)")
+    s.add_argument("--render", nargs="+", default=None, metavar="FILE",
+                   help="also render (lit scene, following camera) to FILE.gif and/or FILE.mp4, same frames")
     s.add_argument("--raw", action="store_true",
                    help="write the raw features inverse (no floor alignment / stance-foot clean-up)")
     s.set_defaults(func=cmd_generate)
@@ -207,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--features", default="data/processed/features")
     s.add_argument("--split", default=None, help="feature split (default: params eval_tracking.split)")
     s.add_argument("--out", required=True, help="output folder (never the pipeline's metrics/ or rollouts/)")
+    s.add_argument("--render", default=None, metavar="DIR_OR_EXT",
+                   help="also render each rollout clip side by side (robot solid, reference ghost, live MPJPE): "
+                        "'mp4' or 'gif' -> OUT/renders/<policy>_<clip>.EXT, or a folder for MP4s")
     s.set_defaults(func=cmd_eval_tracking)
 
     s = sub.add_parser("export-onnx", help="policy.pt -> ONNX (normalizer baked in), parity-checked")

@@ -1,7 +1,11 @@
 import numpy as np
 import pytest
 
-from phygile.robot import G1
+from phygile.core.gl import select_gl_backend
+
+select_gl_backend()  # before anything imports mujoco (it reads MUJOCO_GL once): test_render needs headless GL
+
+from phygile.robot import G1  # noqa: E402
 
 
 @pytest.fixture(scope="session")
