@@ -29,11 +29,20 @@ def _robot(params: dict):
     return G1(G1Config.from_params(params.get("robot")))
 
 
-def cmd_generate(args: argparse.Namespace) -> int:
-    if args.render:
-        from phygile.core.gl import select_gl_backend
+def _select_gl(cmd: str) -> int:
+    """Choose the headless GL backend before mujoco is imported; 3 (after a message) when it cannot work."""
+    from phygile.core.gl import gl_unavailable, select_gl_backend
 
-        select_gl_backend()  # before mujoco is imported
+    select_gl_backend()
+    if why := gl_unavailable():
+        print(f"{cmd}: cannot render: {why}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    if args.render and (rc := _select_gl("generate")):
+        return rc
     import numpy as np
 
     from phygile.data.formats import write_mjlab_csv
@@ -97,10 +106,8 @@ def _render_target(value: str, out: Path) -> tuple[Path, str]:
 
 
 def cmd_eval_tracking(args: argparse.Namespace) -> int:
-    if args.render:
-        from phygile.core.gl import select_gl_backend
-
-        select_gl_backend()  # before mujoco is imported
+    if args.render and (rc := _select_gl("eval-tracking")):
+        return rc
     from phygile.gmt.config import GMTConfig
     from phygile.gmt.evaluate import UNLABELED, TrackingEvalConfig, evaluate_policy_file, load_eval_clips
     from phygile.sim.randomization import DomainRandConfig

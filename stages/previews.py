@@ -13,7 +13,7 @@ import argparse
 import sys
 import time
 
-from phygile.core.gl import select_gl_backend
+from phygile.core.gl import gl_unavailable, select_gl_backend
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="metrics/previews")
     a = ap.parse_args(argv)
     select_gl_backend()  # before mujoco is imported
+    if why := gl_unavailable():
+        print(f"previews: cannot render: {why}", file=sys.stderr)
+        return 3
 
     from pathlib import Path
 

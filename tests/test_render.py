@@ -391,3 +391,27 @@ def test_cli_eval_tracking_render_writes_side_by_side_videos(robot, tmp_path, mo
     assert sorted(p.name for p in (tmp_path / "out" / "renders").iterdir()) == ["trained_c-0.gif"]
     assert _render_target(".MP4", tmp_path) == (tmp_path / "renders", ".mp4")
     assert _render_target(str(tmp_path / "videos"), tmp_path) == (tmp_path / "videos", ".mp4")
+
+
+def test_without_gl_the_stage_exits_3_and_says_what_to_install(tmp_path, monkeypatch):
+    """No usable backend: a clear message and exit code 3, nothing written (a subprocess: mujoco reads MUJOCO_GL once)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from phygile.core import gl
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(gl.ctypes.util, "find_library", lambda name: None)
+    assert "libOSMesa is not installed" in gl.gl_unavailable() and "apt-get install" in gl.gl_unavailable()
+    monkeypatch.setenv("MUJOCO_GL", "glfw")
+    assert gl.gl_unavailable() is None  # not a headless backend: the renderer itself reports the failure below
+
+    root = Path(__file__).resolve().parent.parent
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")} | {"MUJOCO_GL": "glfw"}
+    res = subprocess.run([sys.executable, str(root / "stages" / "previews.py"), "--out", str(tmp_path / "p")],
+                         cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "previews: cannot render" in res.stderr and "libegl1" in res.stderr
+    assert not (tmp_path / "p").exists()
