@@ -91,7 +91,7 @@ tags:
     max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
-  steps: 800
+  steps: 1600            # about 15 min on 2 cores (800: side accuracy 0.65 vs 0.79, docs/generator.md)
   batch_size: 32
   lr: 3.0e-4
   weight_decay: 0.0

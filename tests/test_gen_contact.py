@@ -124,9 +124,21 @@ def test_make_contact_consistent_output_is_clean(robot):
     q[:, 0] = np.arange(30) * 0.03
     q[:, 2] -= 0.02
     q[:, 3:7] = yaw_quat(0.15 * np.sin(np.linspace(0, 2 * np.pi, 30)))
-    res = make_contact_consistent(robot, q, _feats(np.ones((30, 2), bool)))
+    res = make_contact_consistent(robot, q, _feats(np.ones((30, 2), bool)), root_from_feet=True)
     m = floor_metrics(robot, res.qpos, 30.0)
     assert m.penetration_mm < 1e-6 and m.skating_ratio == 0.0 and res.slide_removed_m > 0.5
+
+
+def test_default_keeps_the_root_path_and_replants_out_of_reach_feet(robot):
+    q = _standing(robot, 60)
+    q[:, 0] = np.arange(60) * 0.02  # the root glides 1.2 m (0.6 m/s) with both feet flagged in stance
+    res = make_contact_consistent(robot, q, _feats(np.ones((60, 2), bool)))
+    assert np.allclose(res.qpos[:, :2], q[:, :2]) and res.slide_removed_m == 0.0  # locomotion kept
+    soles = _soles(robot, res.qpos)
+    step = np.linalg.norm(np.diff(soles[..., :2], axis=0), axis=-1)
+    held = (step < 1e-4).mean()
+    assert held > 0.5  # feet planted most frames, re-planted in single steps when the leg cannot reach
+    assert floor_metrics(robot, res.qpos, 30.0).skating_ratio < floor_metrics(robot, q, 30.0).skating_ratio / 2
 
 
 def test_make_contact_consistent_checks_lengths(robot):

@@ -11,12 +11,15 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
   collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
   the floor in any frame (the shift is raised where it would be);
-* **stance-foot sliding**, in two steps: (1) the root's horizontal displacement per frame is corrected by the
-  mean horizontal displacement of the sole points of the feet in stance in both frames (the root path is
-  re-integrated from the feet, the way a walking body actually moves); (2) what is left — two stance feet
-  sliding differently, a stance foot dragged by root rotation — is removed by damped least-squares IK on the
-  six leg joints, pinning each stance foot's sole point to where it was at the start of its stance run
-  (joint limits respected; the joint offsets fade out over ``blend`` frames after lift-off).
+* **stance-foot sliding**: damped least-squares IK on the six leg joints pins each stance foot's sole point
+  to where it was at the start of its stance run (joint limits respected; the joint offsets fade out over
+  ``blend`` frames after lift-off). When the generated root has moved so far that the leg cannot reach the
+  pinned point (IK residual > ``max_residual``), the foot is re-planted where the motion puts it: one
+  visible re-plant instead of a slide through the whole run, and the root path keeps its locomotion.
+* optionally (``root_from_feet``) the root's horizontal path is first re-integrated from the stance feet
+  (root displacement corrected by the mean slide of the stance soles). Off by default: with the CPU-budget
+  generator it erased locomotion (a "walks forward" prompt: 0.5 m raw → ≈ 0 m), because its stance legs
+  do not push the body along — the predicted root velocity carries the walk, not the legs.
 
 Pure numpy over one clip; FK by MuJoCo (:func:`phygile.robot.kinematics.forward_kinematics`).
 """
@@ -121,8 +124,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
-                    damping: float = 1e-3, tol: float = 1e-5) -> np.ndarray:
-    """Leg IK: each stance foot's sole point held at its position in the first frame of its stance run."""
+                    damping: float = 1e-3, tol: float = 1e-5, max_residual: float = 0.02) -> np.ndarray:
+    """Leg IK: each stance foot's sole point held at its position in the first frame of its stance run
+    (re-planted where the motion puts it when the leg cannot reach within ``max_residual`` m)."""
     import mujoco
 
     m = robot.model
@@ -144,6 +148,7 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int 
             target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
             for t in range(start, stop):
                 d.qpos[:] = out[t]
+                err = np.zeros(3)
                 for _ in range(iters):
                     mujoco.mj_kinematics(m, d)
                     mujoco.mj_comPos(m, d)
@@ -155,6 +160,10 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int 
                     j = jacp[:, vcols]
                     dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err)
                     d.qpos[qcols] = np.clip(d.qpos[qcols] + dq, lo[joints], hi[joints])
+                if np.linalg.norm(err) > max_residual:  # out of reach: re-plant the foot where it is now
+                    d.qpos[:] = out[t]
+                    mujoco.mj_kinematics(m, d)
+                    target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
                 offsets[t] = d.qpos[qcols] - out[t, qcols]
             for k in range(1, blend + 1):  # fade the correction out after lift-off
                 if stop - 1 + k < len(qpos) and not stance[stop - 1 + k, side]:
@@ -163,13 +172,14 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int 
     return out
 
 
-def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: bool = True) -> ContactResult:
-    """Root sliding removed (horizontal root path), floor alignment, stance feet pinned by leg IK (``ik``),
-    and a last pass that keeps every point above the floor."""
+def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: bool = True,
+                            root_from_feet: bool = False) -> ContactResult:
+    """Optional root re-integration from the feet, floor alignment, stance feet pinned by leg IK (``ik``),
+    and a last pass that keeps every point above the floor (module docstring)."""
     stance = stance_from_features(feats)
     if len(stance) != len(qpos):
         raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
-    q, slid = remove_foot_sliding(robot, qpos, stance)
+    q, slid = remove_foot_sliding(robot, qpos, stance) if root_from_feet else (np.array(qpos, np.float64), 0.0)
     q, shift = align_to_floor(robot, q, stance)
     if ik:
         q = pin_stance_feet(robot, q, stance)
