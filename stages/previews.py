@@ -41,17 +41,17 @@ def main(argv: list[str] | None = None) -> int:
     cfg = PreviewsConfig.from_params(section(params, "previews"))
     tracked_bodies = GMTConfig.from_params(section(params, "gmt")).tracked_bodies
     robot = G1(G1Config.from_params(params.get("robot")))
-    rollout = Path(a.rollouts) / f"{cfg.policy}.mcap"
-    if cfg.tracked_clips and not rollout.is_file():
-        raise FileNotFoundError(f"rollout file not found: {rollout} (eval_tracking writes <rollouts>/<policy>.mcap; "
-                                f"params previews.policy is {cfg.policy!r})")
     t0 = time.perf_counter()
-    try:
+    try:  # first: without a renderer nothing else matters (exit 3 whatever the inputs)
         renderer = MotionRenderer(robot, cfg.render_config())
     except RenderUnavailable as e:
         print(f"previews: cannot render: {e}", file=sys.stderr)
         return 3
     with renderer:
+        rollout = Path(a.rollouts) / f"{cfg.policy}.mcap"
+        if cfg.tracked_clips and not rollout.is_file():
+            raise FileNotFoundError(f"rollout file not found: {rollout} (eval_tracking writes "
+                                    f"<rollouts>/<policy>.mcap; params previews.policy is {cfg.policy!r})")
         sheets = generated_sheets(cfg, robot, a.model, renderer)
         sheets += tracked_sheets(cfg, robot, rollout, a.clips, tracked_bodies, renderer)
     paths = write_previews(a.out, sheets)
