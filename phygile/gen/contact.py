@@ -26,6 +26,7 @@ Pure numpy over one clip; FK by MuJoCo (:func:`phygile.robot.kinematics.forward_
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ import numpy as np
 from phygile.features.layout import SLICES
 from phygile.robot.floor import FOOT_BODIES, SOLE_POINT, sole_points
 from phygile.robot.g1 import G1, JOINT_NAMES
-from phygile.robot.kinematics import forward_kinematics, surface_points
+from phygile.robot.kinematics import forward_kinematics, lowest_point, surface_points
 
 
 @dataclass(frozen=True)
@@ -56,25 +57,19 @@ def stance_from_features(feats: np.ndarray, threshold: float = 0.5) -> np.ndarra
     return (padded[:-2] + padded[1:-1] + padded[2:]) >= 2
 
 
-def _foot_geom_points(robot: G1) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Collision surface points (geom ids, local points) of each foot's subtree, left then right."""
-    gid, local = surface_points(robot)
-    m = robot.model
-    out = []
-    for name in FOOT_BODIES:
-        body = robot.body_id(name)
-        sel = m.geom_bodyid[gid] == body
-        out.append((gid[sel], local[sel]))
-    return out
+_POINTS: weakref.WeakKeyDictionary[G1, tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]] = \
+    weakref.WeakKeyDictionary()
 
 
-def _lowest(robot: G1, kin, points: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    import mujoco
-
-    gid, local = points
-    z = kin.geom_xpos[:, gid, 2] + (kin.geom_xmat[:, gid, 2, :] * local).sum(-1)
-    radius = np.where(robot.model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_SPHERE, robot.model.geom_size[gid, 0], 0.0)
-    return np.min(z - radius, axis=1)
+def _surface(robot: G1) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+    """Collision surface points (geom ids, local points) of the whole body and of each foot (left, right);
+    computed once per robot (the mesh sampling costs ≈ 0.2 s, a clip's clean-up needs them three times)."""
+    if robot not in _POINTS:
+        gid, local = surface_points(robot)
+        feet = [(gid[sel], local[sel]) for sel in
+                (robot.model.geom_bodyid[gid] == robot.body_id(name) for name in FOOT_BODIES)]
+        _POINTS[robot] = ((gid, local), feet)
+    return _POINTS[robot]
 
 
 def _interpolate(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -89,8 +84,9 @@ def align_to_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.
     """Root height shifted so the lowest stance foot touches z = 0 (see module docstring); (qpos, shift)."""
     qpos = np.array(qpos, dtype=np.float64)
     kin = forward_kinematics(robot, qpos, with_geoms=True)
-    feet = np.stack([_lowest(robot, kin, p) for p in _foot_geom_points(robot)], axis=1)  # (T, 2)
-    body_low = _lowest(robot, kin, surface_points(robot))
+    body, foot_points = _surface(robot)
+    feet = np.stack([lowest_point(robot, kin, p) for p in foot_points], axis=1)  # (T, 2)
+    body_low = lowest_point(robot, kin, body)
     in_stance = stance.any(axis=1)
     stance_low = np.where(stance, feet, np.inf).min(axis=1)
     shift = _interpolate(np.where(in_stance, -stance_low, 0.0), in_stance)
@@ -183,7 +179,7 @@ def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: 
     q, shift = align_to_floor(robot, q, stance)
     if ik:
         q = pin_stance_feet(robot, q, stance)
-        body_low = _lowest(robot, forward_kinematics(robot, q, with_geoms=True), surface_points(robot))
+        body_low = lowest_point(robot, forward_kinematics(robot, q, with_geoms=True), _surface(robot)[0])
         lift = np.maximum(0.0, -body_low)
         q[:, 2] += lift
         shift = shift + lift
