@@ -207,6 +207,7 @@ gmt:                      # the tracking MDP (paper, GMT appendix); same values 
     body_ang_vel_sigma: 3.14
     action_rate_w: -0.1
     joint_limit_w: -10.0
+    joint_limit_tolerance: 0.02   # rad past the hard limit before a joint counts (MuJoCo's soft limits; docs/tracker.md)
     undesired_contacts_w: -0.1
     contact_threshold: 1.0
     scale_by_dt: false
@@ -260,6 +261,8 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   activation: elu
   action_scale: effort    # 0.25 * effort / kp per joint (mjlab)
   action_origin: default   # q_default + s·a (the paper); reference = residual around the reference
+  termination_scale_start: 1.0          # failure thresholds x this at iteration 0, linearly to x1 ...
+  termination_curriculum_iterations: 0  # ... at this iteration (0: the paper's thresholds throughout)
   eval_steps: 500
   eval_envs: 1024
   nthread: 0

@@ -204,6 +204,7 @@ gmt:                      # the tracking MDP (paper, GMT appendix); same values 
     body_ang_vel_sigma: 3.14
     action_rate_w: -0.1
     joint_limit_w: -10.0
+    joint_limit_tolerance: 0.02   # rad past the hard limit before a joint counts (MuJoCo's soft limits; docs/tracker.md)
     undesired_contacts_w: -0.1
     contact_threshold: 1.0
     scale_by_dt: false
@@ -227,7 +228,7 @@ domain_rand:              # paper, GMT appendix "Domain randomization"
 
 train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU-sized run, see params.paper.yaml
   num_envs: 128
-  iterations: 450         # about 12 min on 2 cores (paper: 200k)
+  iterations: 600         # about 14 min on 2 cores (paper: 200k)
   save_interval: 50
   seed: 0
   levels: [1, 2]
@@ -257,6 +258,8 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   activation: elu
   action_scale: effort    # 0.25 * effort / kp per joint (mjlab); or a number (rad per unit action)
   action_origin: reference   # residual q_ref + s·a (measured better at 150 it, see docs/tracker.md); paper: default
+  termination_scale_start: 1.0          # failure thresholds x this at iteration 0, linearly to x1 ...
+  termination_curriculum_iterations: 0  # ... at this iteration (0: the paper's thresholds throughout)
   eval_steps: 250
   eval_envs: null
   nthread: 0

@@ -305,6 +305,10 @@ def test_action_rate_joint_limit_and_contacts(robot, lib, cfg, idx) -> None:
     torch.testing.assert_close(t["joint_limit"], torch.tensor([-20.0, -10.0, 0.0, 0.0]))
     torch.testing.assert_close(t["undesired_contacts"], torch.tensor([0.0, 0.0, -0.2, 0.0]))
     torch.testing.assert_close(t["action_rate"], torch.tensor([0.0, -0.5, 0.0, 0.0]))
+    # with a 0.02 rad tolerance the 0.01 rad overshoot of env 1 no longer counts; the 0.1 rad ones still do
+    tol = replace(cfg.rewards, joint_limit_tolerance=0.02)
+    _, t_tol = compute_rewards(s, ref, a, prev, idx, tol)
+    torch.testing.assert_close(t_tol["joint_limit"], torch.tensor([-20.0, 0.0, 0.0, 0.0]))
 
 
 # -------------------------------------------------------------------------------- terminations

@@ -16,6 +16,8 @@ from phygile.gmt.train import (
     chunks,
     latest_checkpoint,
     save_policy,
+    scaled_terminations,
+    termination_scale,
     train_gmt,
     truncate_curves,
 )
@@ -41,6 +43,22 @@ def test_chunks_end_on_checkpoint_iterations():
     assert chunks(0, 1, 50) == [(0, 1)]
     assert chunks(51, 120, 50) == [(51, 50), (101, 19)]
     assert chunks(5, 5, 2) == []
+
+
+def test_termination_curriculum_scales_every_failure_threshold_down_to_the_paper_values():
+    from phygile.gmt import GMTConfig
+
+    cfg = replace(RUN, termination_scale_start=2.0, termination_curriculum_iterations=100)
+    assert [termination_scale(cfg, i) for i in (0, 50, 100, 400)] == [2.0, 1.5, 1.0, 1.0]
+    assert termination_scale(RUN, 0) == 1.0  # off by default
+    gmt = GMTConfig()
+    t = scaled_terminations(gmt, 1.5).terminations
+    base = gmt.terminations
+    assert (t.root_z_threshold, t.ee_z_threshold, t.anchor_gravity_threshold) == pytest.approx(
+        (1.5 * base.root_z_threshold, 1.5 * base.ee_z_threshold, 1.5 * base.anchor_gravity_threshold))
+    assert t.episode_length_s == base.episode_length_s  # the time-out is not a failure threshold
+    with pytest.raises(ParamsError, match="termination_scale_start"):
+        GMTTrainConfig.from_params({"termination_scale_start": 0.5})
 
 
 def test_truncate_curves_drops_rows_after_the_checkpoint(tmp_path):

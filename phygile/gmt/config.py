@@ -133,6 +133,7 @@ class RewardConfig:
     body_ang_vel_sigma: float = bounded(3.14, gt=0)
     action_rate_w: float = -0.1
     joint_limit_w: float = -10.0
+    joint_limit_tolerance: float = bounded(0.0, ge=0)  # rad beyond the hard limit before a joint counts (MuJoCo soft limits)
     undesired_contacts_w: float = -0.1
     contact_threshold: float = bounded(1.0, ge=0)  # N
     scale_by_dt: bool = False

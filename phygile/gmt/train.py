@@ -34,7 +34,7 @@ import re
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +94,9 @@ class GMTTrainConfig:
     max_grad_norm: float = bounded(1.0, gt=0)
     use_clipped_value_loss: bool = True
     init_noise_std: float = bounded(1.0, gt=0)
+    # the actor's output layer × this at initialization, bias 0 (1: rsl-rl's init; small: the first policy is
+    # close to the zero action, i.e. PD tracking of the reference with action_origin=reference)
+    actor_output_init_scale: float = bounded(1.0, ge=0)
     empirical_normalization: bool = True
     # networks
     actor_class: str = "rsl_rl.models:MLPModel"
@@ -104,6 +107,10 @@ class GMTTrainConfig:
     # env / evaluation
     action_scale: float | str = 0.25  # rad per unit action, or "effort": 0.25 · effort / kp per joint (mjlab)
     action_origin: str = bounded("default", choices=ACTION_ORIGINS)  # q_default + s·a, or q_ref + s·a
+    # looser failure terminations early in training (issue #9 lever): every termination threshold × a factor that
+    # falls linearly from ``termination_scale_start`` at iteration 0 to 1 at ``termination_curriculum_iterations``
+    termination_scale_start: float = bounded(1.0, ge=1.0)
+    termination_curriculum_iterations: int = bounded(0, ge=0)
     eval_steps: int = bounded(250, ge=0)
     eval_envs: int | None = bounded(None, ge=1)  # None: num_envs
     nthread: int = bounded(0, ge=0)  # MuJoCo batch threads (0: all CPUs)
@@ -273,6 +280,36 @@ def restart_episodes(runner: OnPolicyRunner) -> None:
     runner.env.reset()
     runner.logger.cur_reward_sum.zero_()
     runner.logger.cur_episode_length.zero_()
+
+
+def scale_output_layer(actor: torch.nn.Module, scale: float) -> None:
+    """Multiply the weights of the actor's last ``Linear`` layer (the action mean) by ``scale`` and zero its bias."""
+    if scale == 1.0:
+        return
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear) and m.out_features == NUM_DOF]
+    if not last:
+        raise ValueError("train_gmt.actor_output_init_scale: the actor has no Linear layer with 29 outputs")
+    with torch.no_grad():
+        last[-1].weight.mul_(scale)
+        if last[-1].bias is not None:
+            last[-1].bias.zero_()
+
+
+def termination_scale(cfg: GMTTrainConfig, iteration: int) -> float:
+    """Factor on every failure-termination threshold at ``iteration`` (the termination curriculum): linear from
+    ``termination_scale_start`` to 1 over ``termination_curriculum_iterations``, then 1 (the paper's values)."""
+    n = cfg.termination_curriculum_iterations
+    if n <= 0 or iteration >= n:
+        return 1.0
+    return cfg.termination_scale_start + (1.0 - cfg.termination_scale_start) * iteration / n
+
+
+def scaled_terminations(gmt_cfg: GMTConfig, factor: float) -> GMTConfig:
+    """``gmt_cfg`` with the root-z, anchor-gravity and end-effector-z thresholds multiplied by ``factor``."""
+    t = gmt_cfg.terminations
+    return replace(gmt_cfg, terminations=replace(
+        t, root_z_threshold=t.root_z_threshold * factor, ee_z_threshold=t.ee_z_threshold * factor,
+        anchor_gravity_threshold=t.anchor_gravity_threshold * factor))
 
 
 def chunks(start: int, total: int, save_interval: int) -> list[tuple[int, int]]:
@@ -492,6 +529,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
                                  update_threads=cfg.update_threads)
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
     actor = runner.alg.get_policy()
+    scale_output_layer(actor, cfg.actor_output_init_scale)  # a resumed run loads its own weights below
     baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
@@ -513,6 +551,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     t0 = time.perf_counter()
     try:
         for first, count in chunks(start, cfg.iterations, cfg.save_interval):
+            env.cfg = scaled_terminations(gmt_cfg, termination_scale(cfg, first))  # fixed per checkpoint interval
             restart_episodes(runner)
             runner.current_learning_iteration = first
             with quiet:
@@ -521,6 +560,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         bar.close()
         MetricsWriter.bar = None
     train_time = time.perf_counter() - t0
+    env.cfg = gmt_cfg
     actor = runner.alg.get_policy()
     trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
     save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,

@@ -13,7 +13,10 @@ where p̃, q̃ are the reference bodies re-anchored onto the robot (mjlab ``body
 reference anchor is moved to the robot anchor's x/y (keeping the reference anchor height) and rotated by
 the yaw of q_a ⊗ q̂_a⁻¹. Regularizers: action rate ‖a_t − a_{t−1}‖² (w −0.1), joint-limit violations as
 a count of joints outside their range (w −10), undesired contacts as a count of bodies other than the
-ankle-roll and wrist-yaw links with contact force > 1 N (w −0.1).
+ankle-roll and wrist-yaw links with contact force > 1 N (w −0.1). The joint-limit count has a tolerance
+(``joint_limit_tolerance``, rad) for MuJoCo's soft limits: counted from the hard limit, a pure PD tracking of
+the reference (the zero action of the residual action space) earns −4.8 per step from it, more than the
+tracking terms' +3.7, so ending an episode early *paid* (docs/tracker.md).
 
 dt: terms are **not** multiplied by the step dt unless ``RewardConfig.scale_by_dt`` (mjlab's convention).
 """
@@ -85,9 +88,14 @@ def action_rate(actions: Tensor, prev_actions: Tensor) -> Tensor:
     return (actions - prev_actions).square().sum(-1)
 
 
-def joint_limit_violations(joint_pos: Tensor, limits: Tensor) -> Tensor:
-    """Number of joints outside [lo, hi] per env (float)."""
-    return ((joint_pos < limits[:, 0]) | (joint_pos > limits[:, 1])).sum(-1).to(joint_pos.dtype)
+def joint_limit_violations(joint_pos: Tensor, limits: Tensor, tolerance: float = 0.0) -> Tensor:
+    """Number of joints outside [lo − tolerance, hi + tolerance] per env (float).
+
+    ``tolerance`` (rad) absorbs the penetration of MuJoCo's *soft* joint-limit constraint: a joint held
+    against its stop under load sits 0.005–0.05 rad beyond it (measured, docs/tracker.md), which the paper's
+    simulator (hard limits) would not count as exceeding the range."""
+    lo, hi = limits[:, 0] - tolerance, limits[:, 1] + tolerance
+    return ((joint_pos < lo) | (joint_pos > hi)).sum(-1).to(joint_pos.dtype)
 
 
 def undesired_contacts(contact_force: Tensor, bodies: Tensor, threshold: float) -> Tensor:
@@ -107,7 +115,8 @@ def compute_rewards(state: SimState, ref: RefState, actions: Tensor, prev_action
         "body_lin_vel": c.body_lin_vel_w * exp_kernel(body_lin_vel_error(state, ref, idx), c.body_lin_vel_sigma),
         "body_ang_vel": c.body_ang_vel_w * exp_kernel(body_ang_vel_error(state, ref, idx), c.body_ang_vel_sigma),
         "action_rate": c.action_rate_w * action_rate(actions, prev_actions),
-        "joint_limit": c.joint_limit_w * joint_limit_violations(state.joint_pos, idx.joint_limits),
+        "joint_limit": c.joint_limit_w * joint_limit_violations(state.joint_pos, idx.joint_limits,
+                                                                  c.joint_limit_tolerance),
         "undesired_contacts": c.undesired_contacts_w
         * undesired_contacts(state.contact_force, idx.undesired_contact, c.contact_threshold),
     }
