@@ -320,6 +320,7 @@ stages:
       - phygile/data/errors.py
       - phygile/data/formats.py
       - phygile/data/ingest.py
+      - phygile/data/mirror.py
       - phygile/data/motion.py
       - phygile/gmt/__init__.py
       - phygile/gmt/config.py
@@ -374,6 +375,7 @@ stages:
       - phygile/data/errors.py
       - phygile/data/formats.py
       - phygile/data/ingest.py
+      - phygile/data/mirror.py
       - phygile/data/motion.py
       - phygile/gmt/__init__.py
       - phygile/gmt/config.py

@@ -238,6 +238,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   exclude_levels: [11, 12]
   split: train
   include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)
+  mirror_clips: false       # add each train clip's left-right mirror (mirror augmentation; docs/tracker.md)
   max_clips: null
   num_steps_per_env: 24
   num_learning_epochs: 5

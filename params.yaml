@@ -231,10 +231,11 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   iterations: 600         # about 14 min on 2 cores (paper: 200k)
   save_interval: 50
   seed: 0
-  levels: [1, 2]
+  levels: [1, 2, 3, 4]   # levels 1-4 measured better than 1-2 on the val split at 600 it (docs/tracker.md)
   exclude_levels: [11, 12]
   split: train
   include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)
+  mirror_clips: false       # add each train clip's left-right mirror (mirror augmentation; docs/tracker.md)
   max_clips: null
   num_steps_per_env: 24
   num_learning_epochs: 5

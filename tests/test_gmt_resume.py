@@ -61,6 +61,20 @@ def test_termination_curriculum_scales_every_failure_threshold_down_to_the_paper
         GMTTrainConfig.from_params({"termination_scale_start": 0.5})
 
 
+def test_mirror_clips_adds_each_train_clip_mirrored(robot, train_files, tmp_path):  # noqa: F811
+    from phygile.gmt import GMTConfig
+
+    motions, difficulty, features = train_files
+    run = replace(RUN, iterations=1, eval_steps=2)
+    plain = train_gmt(run, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / "a",
+                      features_dir=features)
+    mirrored = train_gmt(replace(run, mirror_clips=True), GMTConfig(), DomainRandConfig(), robot, motions, difficulty,
+                         tmp_path / "b", features_dir=features)
+    assert mirrored["num_clips"] == 2 * plain["num_clips"]
+    ids = load_policy(tmp_path / "b" / "policy.pt")[1]["clip_ids"]
+    assert ids == load_policy(tmp_path / "a" / "policy.pt")[1]["clip_ids"]  # the source clips; mirrors are derived
+
+
 def test_truncate_curves_drops_rows_after_the_checkpoint(tmp_path):
     f = tmp_path / "plots" / "metrics" / "Metrics" / "mpjpe.tsv"
     f.parent.mkdir(parents=True)

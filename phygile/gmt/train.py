@@ -48,6 +48,7 @@ from phygile.core.checkpoint import config_signature, save_checkpoint
 from phygile.core.io import write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
+from phygile.data.mirror import mirror_clip
 from phygile.data.motion import read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
@@ -78,6 +79,7 @@ class GMTTrainConfig:
     exclude_levels: tuple[int, ...] = (11, 12)
     split: str | None = "train"  # clips of this feature split only (None: every split)
     include_unlabeled: bool = False  # also train on captionless clips (real mocap; paper, Stage II)
+    mirror_clips: bool = False  # add every train clip's left-right mirror (phygile.data.mirror) to the library
     max_clips: int | None = bounded(None, ge=1)  # first N matching clips (None: all)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
@@ -511,6 +513,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     clips = read_motions(motions_path, ids)
     if not clips:
         raise ValueError(f"no clips for levels {cfg.levels} (split {cfg.split}) in {difficulty_path}")
+    if cfg.mirror_clips:  # mirror augmentation: the G1 is mirror-symmetric, so every mirrored clip is as feasible
+        clips += [mirror_clip(robot, c, clip_id=f"{c.clip_id}~mirror") for c in clips]
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
     action_scale = resolve_action_scale(cfg.action_scale, robot)
 
