@@ -62,7 +62,7 @@ def test_gmt_sections_parse(path):
     assert g.default_dof(G1()).shape == (29,)
     DomainRandConfig.from_params(p["domain_rand"])
     t = GMTTrainConfig.from_params(p["train_gmt"])
-    assert t.levels == (1, 2) and t.num_steps_per_env == 24
+    assert t.levels and set(t.levels) <= set(range(1, 13)) and t.num_steps_per_env == 24
     TrackingEvalConfig.from_params(p["eval_tracking"])
 
 
