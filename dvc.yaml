@@ -25,12 +25,53 @@ stages:
       - metrics/synth.json:
           cache: false
 
+  retarget:
+    cmd: python stages/retarget.py --out data/processed/retarget --report data/processed/retarget_report.json --metrics metrics/retarget.json --table metrics/retarget.md
+    deps:
+      - stages/retarget.py
+      - data/raw/bvh
+      - phygile/retarget/maps
+      - phygile/__init__.py
+      - phygile/core/__init__.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/data/__init__.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/motion.py
+      - phygile/retarget/__init__.py
+      - phygile/retarget/bvh.py
+      - phygile/retarget/clip.py
+      - phygile/retarget/human.py
+      - phygile/retarget/joint_map.py
+      - phygile/retarget/solver.py
+      - phygile/retarget/stage.py
+      - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+    params:
+      - retarget
+      - robot
+    outs:
+      - data/processed/retarget
+      - data/processed/retarget_report.json
+      - metrics/retarget.md:
+          cache: false
+    metrics:
+      - metrics/retarget.json:
+          cache: false
+
   ingest:
     cmd: python stages/ingest.py --out data/processed/motions.parquet --report data/processed/ingest_report.json
     deps:
       - stages/ingest.py
       - data/raw/synth
       - data/raw/g1-moves
+      - data/processed/retarget
       - phygile/__init__.py
       - phygile/core/__init__.py
       - phygile/core/io.py
@@ -288,6 +329,7 @@ stages:
       - phygile/features/stats.py
       - phygile/gen
       - phygile/robot/__init__.py
+      - phygile/robot/contact.py
       - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py

@@ -17,6 +17,41 @@ synthesize:
   captions_per_clip: 3
   seed: 0
 
+retarget:                  # human motion capture -> G1 (docs/retarget.md); ingest reads the output
+  sources:
+    - path: data/raw/bvh/demo_walk_wave.bvh   # synthetic human BVH (phygile/retarget/demo.py), generic names
+      format: bvh
+      joint_map: generic     # built-in (generic, lafan1) or a YAML path
+      unit_scale: 0.01       # centimetres
+      up_axis: y
+      captions: data/raw/bvh/texts
+    - path: data/raw/bvh/demo_squat_turn.bvh  # the same skeleton with LaFAN1 names
+      format: bvh
+      joint_map: lafan1
+      unit_scale: 0.01
+      up_axis: y
+      captions: data/raw/bvh/texts
+  solver:
+    iterations: 4            # QP iterations per frame, warm-started from the previous frame
+    first_frame_iterations: 80
+    converged_step: 1.0e-4   # rad
+    damping: 1.0e-3
+    posture_cost: 0.005      # pull towards the default pose (unobserved joints)
+    max_joint_velocity: 20.0 # rad/s
+    self_collision: true
+    collision_distance: 0.005
+    collision_detection: 0.05
+  cleanup:
+    stance_height: 0.03      # m above the foot's planted level
+    stance_speed: 0.4        # m/s
+    pin_feet: true
+    self_collision_depth: 0.005
+  gate:
+    max_keypoint_error_mm: 60.0
+    max_joint_limit_violations: 0
+    max_self_collision_frames: 0
+    max_penetration_mm: 2.0
+
 ingest:
   sources:                   # (paper) HumanML3D retargeted to the G1 with GMR + AMASS/LaFAN1 retargets
     - path: data/raw/synth/motions/*.csv
@@ -26,6 +61,9 @@ ingest:
     - path: data/raw/g1-moves/motions/*.csv   # real G1 mocap, unlabeled (tracker only; CC-BY-4.0)
       format: mjlab_csv
       fps: 60
+    - path: data/processed/retarget/*.npz      # the retarget stage's output (human mocap -> G1)
+      format: mjlab_npz
+      captions: data/processed/retarget/texts
     # - {path: data/raw/humanml3d_g1/*.pkl, format: gmr_pkl, captions: data/raw/humanml3d/texts}
     # - {path: data/raw/lafan1_g1/*.csv, format: mjlab_csv, fps: 30}
   quat_norm_tol: 0.05        # |‖q‖ − 1| beyond this rejects the clip, below it renormalizes

@@ -16,6 +16,41 @@ synthesize:
   captions_per_clip: 3
   seed: 0
 
+retarget:                  # human motion capture -> G1 (docs/retarget.md); ingest reads the output
+  sources:
+    - path: data/raw/bvh/demo_walk_wave.bvh   # synthetic human BVH (phygile/retarget/demo.py), generic names
+      format: bvh
+      joint_map: generic     # built-in (generic, lafan1) or a YAML path
+      unit_scale: 0.01       # centimetres
+      up_axis: y
+      captions: data/raw/bvh/texts
+    - path: data/raw/bvh/demo_squat_turn.bvh  # the same skeleton with LaFAN1 names
+      format: bvh
+      joint_map: lafan1
+      unit_scale: 0.01
+      up_axis: y
+      captions: data/raw/bvh/texts
+  solver:
+    iterations: 4            # QP iterations per frame, warm-started from the previous frame
+    first_frame_iterations: 80
+    converged_step: 1.0e-4   # rad
+    damping: 1.0e-3
+    posture_cost: 0.005      # pull towards the default pose (unobserved joints)
+    max_joint_velocity: 20.0 # rad/s
+    self_collision: true
+    collision_distance: 0.005
+    collision_detection: 0.05
+  cleanup:
+    stance_height: 0.03      # m above the foot's planted level
+    stance_speed: 0.4        # m/s
+    pin_feet: true
+    self_collision_depth: 0.005
+  gate:
+    max_keypoint_error_mm: 60.0
+    max_joint_limit_violations: 0
+    max_self_collision_frames: 0
+    max_penetration_mm: 2.0
+
 ingest:
   sources:
     - path: data/raw/synth/motions/*.csv
@@ -25,6 +60,9 @@ ingest:
     - path: data/raw/g1-moves/motions/*.csv   # 30 real retargeted G1 clips, CC-BY-4.0 (see its README)
       format: mjlab_csv                          # no captions: unlabeled, for the tracker only
       fps: 60
+    - path: data/processed/retarget/*.npz      # the retarget stage's output (human mocap -> G1)
+      format: mjlab_npz                          # carries its fps
+      captions: data/processed/retarget/texts
   quat_norm_tol: 0.05        # |‖q‖ − 1| beyond this rejects the clip, below it renormalizes
   joint_limit_margin: 0.05   # rad beyond the limit tolerated (and clamped)
   joint_limit_policy: clamp  # beyond the margin: clamp (and warn) or reject
@@ -231,7 +269,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   iterations: 600         # about 14 min on 2 cores (paper: 200k)
   save_interval: 50
   seed: 0
-  levels: [1, 2, 3, 4]   # levels 1-4 measured better than 1-2 on the val split at 600 it (docs/tracker.md)
+  levels: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # measured best on the val split at 600 it (1-2 < 1-4 < 1-10; docs/tracker.md)
   exclude_levels: [11, 12]
   split: train
   include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)

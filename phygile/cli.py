@@ -161,6 +161,63 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_retarget(args: argparse.Namespace) -> int:
+    """One human motion file → G1 (mjlab CSV + npz), with the quality report; params from ``retarget``."""
+    if args.render and (rc := _select_gl("retarget")):
+        return rc
+    from phygile.data.errors import FormatError
+    from phygile.data.formats import write_mjlab_csv
+    from phygile.retarget.clip import retarget_clip, write_mjlab_npz
+    from phygile.retarget.human import read_human
+    from phygile.retarget.joint_map import load_joint_map
+    from phygile.retarget.solver import Retargeter
+    from phygile.retarget.stage import RetargetConfig
+
+    params = load_params(args.params) if (args.params or Path("params.yaml").exists()) else {}
+    cfg = RetargetConfig.from_params(params.get("retarget"))
+    robot = _robot(params)
+    try:
+        human = read_human(args.path, "auto", args.fps, args.unit_scale, args.up_axis)
+        rt = Retargeter(robot, load_joint_map(args.joint_map), cfg.solver)
+        res = retarget_clip(human, rt, cfg.cleanup, cfg.gate)
+    except (FormatError, FileNotFoundError, KeyError, ValueError) as e:
+        print(f"retarget: {str(e).strip(chr(39))}", file=sys.stderr)
+        return 2
+    m = res.metrics
+    print(f"retarget: {m['frames']} frames at {m['fps']:g} fps, scale {m['scale']}, keypoint error "
+          f"{m['keypoint_error_mm']} mm, joint-limit violations {m['joint_limit_violations']}, self-collision "
+          f"frames {m['self_collision_frames']}, skating {m['skating']} (input {m['input_skating']}), "
+          f"{m['solver_fps']} frames/s")
+    if res.clip is None and not args.force:
+        r = res.rejected or {}
+        print(f"retarget: rejected by the quality gate: {r.get('where', '')}: {r.get('reason', '')} "
+              "(--force writes it anyway)", file=sys.stderr)
+        return 1
+    from phygile.data.motion import MotionClip
+
+    clip = res.clip
+    if clip is None:  # --force: the cleaned-up motion the gate refused
+        q = res.qpos
+        clip = MotionClip(human.clip_id, human.fps, q[:, :3], q[:, 3:7], q[:, 7:], source=human.source)
+    write_mjlab_csv(args.out, clip)
+    write_mjlab_npz(Path(args.out).with_suffix(".npz"), robot, clip)
+    if args.report:
+        write_json(args.report, {"file": str(args.path), **m, "rejected": res.rejected})
+    print(f"retarget: -> {args.out} (+ .npz)")
+    if args.render:
+        from phygile.robot.render import RenderUnavailable, render_frames, write_animation
+
+        try:
+            every = max(1, round(clip.fps / 25))
+            frames = list(render_frames(robot, clip.qpos, every=every, fps=clip.fps))
+            write_animation(frames, args.render, clip.fps / every)
+        except RenderUnavailable as e:
+            print(f"retarget: cannot render: {e}", file=sys.stderr)
+            return 3
+        print(f"retarget: rendered -> {args.render}")
+    return 0
+
+
 def check_all_sections(params: dict) -> list[str]:
     """Validate every section of a params file through its stage's config; returns the sections checked."""
     from phygile.data.ingest import IngestConfig
@@ -174,6 +231,7 @@ def check_all_sections(params: dict) -> list[str]:
     from phygile.gmt.evaluate import TrackingEvalConfig
     from phygile.gmt.train import GMTTrainConfig
     from phygile.label.config import LabelParams, TagsParams
+    from phygile.retarget.stage import RetargetConfig
     from phygile.robot import G1Config
     from phygile.sim.randomization import DomainRandConfig
     from phygile.viz.previews import PreviewsConfig
@@ -194,7 +252,7 @@ def check_all_sections(params: dict) -> list[str]:
         FeatureConfig.from_params(p)
 
     checks = {
-        "robot": G1Config.from_params, "synthesize": SynthConfig.from_params,
+        "robot": G1Config.from_params, "synthesize": SynthConfig.from_params, "retarget": RetargetConfig.from_params,
         "ingest": lambda p: IngestConfig.from_params(p, fps=float(section(params, "features").get("fps", 30))),
         "features": features, "label": LabelParams.from_params, "tags": TagsParams.from_params,
         "train_diffusion": diffusion, "evaluator": evaluator, "eval_generation": EvalGenConfig.from_params,
@@ -254,6 +312,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also render each rollout clip side by side (robot solid, reference ghost, live MPJPE): "
                         "'mp4' or 'gif' -> OUT/renders/<policy>_<clip>.EXT, or a folder for MP4s")
     s.set_defaults(func=cmd_eval_tracking)
+
+    s = sub.add_parser("retarget", help="human motion (BVH, joint positions) -> G1 mjlab CSV + npz, quality report")
+    s.add_argument("path", help=".bvh, or .npz/.npy world joint positions (docs/retarget.md)")
+    s.add_argument("--out", required=True, help="output mjlab CSV (an .npz is written next to it)")
+    s.add_argument("--joint-map", default="generic", help="built-in map (generic, lafan1) or a YAML file")
+    s.add_argument("--unit-scale", type=float, default=0.01, help="file units -> metres (default 0.01: centimetres)")
+    s.add_argument("--up-axis", choices=("y", "z"), default="y")
+    s.add_argument("--fps", type=float, default=None, help="override the file's frame rate")
+    s.add_argument("--report", default=None, help="write the clip's quality metrics to this JSON file")
+    s.add_argument("--force", action="store_true", help="write the clip even when the quality gate rejects it")
+    s.add_argument("--render", default=None, metavar="GIF_OR_MP4", help="also render the result")
+    s.add_argument("--params", default=None, help="params file for retarget.solver/cleanup/gate and robot")
+    s.set_defaults(func=cmd_retarget)
 
     s = sub.add_parser("export-onnx", help="policy.pt -> ONNX (normalizer baked in), parity-checked")
     s.add_argument("--policy", default="models/gmt/policy.pt")

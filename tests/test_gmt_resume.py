@@ -15,6 +15,7 @@ from phygile.gmt.train import (
     GMTTrainConfig,
     chunks,
     latest_checkpoint,
+    run_signature,
     save_policy,
     scaled_terminations,
     termination_scale,
@@ -43,6 +44,17 @@ def test_chunks_end_on_checkpoint_iterations():
     assert chunks(0, 1, 50) == [(0, 1)]
     assert chunks(51, 120, 50) == [(51, 50), (101, 19)]
     assert chunks(5, 5, 2) == []
+
+
+def test_run_signature_covers_what_shapes_a_run_but_not_its_length():
+    from phygile.gmt import GMTConfig
+
+    gmt, dr, ids = GMTConfig(), DomainRandConfig(), ["a", "b"]
+    base = run_signature(RUN, gmt, dr, ids)
+    assert run_signature(replace(RUN, iterations=99, quiet=not RUN.quiet), gmt, dr, ids) == base
+    assert run_signature(replace(RUN, save_interval=RUN.save_interval + 1), gmt, dr, ids) != base  # episodes restart there
+    assert run_signature(replace(RUN, seed=RUN.seed + 1), gmt, dr, ids) != base
+    assert run_signature(RUN, gmt, dr, ["a"]) != base
 
 
 def test_termination_curriculum_scales_every_failure_threshold_down_to_the_paper_values():

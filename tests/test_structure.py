@@ -119,7 +119,7 @@ def test_check_params_covers_every_section(capsys):
 
     for f in ("params.yaml", "params.paper.yaml"):
         assert main(["check-params", str(ROOT / f)]) == 0
-    assert "14 sections OK" in capsys.readouterr().out
+    assert "15 sections OK" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(("edit", "message"), [
@@ -131,6 +131,7 @@ def test_check_params_covers_every_section(capsys):
     ({"gmt": {"rewards": {"sigma_body_pos": "0.3"}}}, "params gmt.rewards.sigma_body_pos"),
     ({"features": {"fps": 0}}, "params features.fps"),
     ({"train_gmt": {"action_origin": "ref"}}, "params train_gmt.action_origin: must be one of"),
+    ({"retarget": {"solver": {"iterations": 0}}}, "params retarget.solver.iterations: must be >= 1"),
 ])
 def test_check_params_names_the_dotted_key(tmp_path, capsys, edit, message):
     from phygile.cli import main
@@ -168,7 +169,8 @@ def write_deps() -> None:
     for st in doc["stages"].values():
         body = st.get("do", st)
         script = body["cmd"].split()[1]
-        keep = [d for d in body["deps"] if not str(d).startswith(f"{PACKAGE}/")]
+        keep = [d for d in body["deps"] if not str(d).startswith(f"{PACKAGE}/")
+                or ((ROOT / str(d)).is_dir() and not any((ROOT / str(d)).rglob("*.py")))]  # data folders
         body["deps"] = keep + compact(imported_files(ROOT / script))
     with open(ROOT / "dvc.yaml", "w") as f:
         y.dump(doc, f)

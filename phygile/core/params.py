@@ -25,7 +25,7 @@ T = TypeVar("T")
 
 #: the top-level sections of ``params.yaml`` (one per stage or shared part, see docs/params.md)
 KNOWN_SECTIONS = (
-    "robot", "synthesize", "ingest", "features", "label", "tags", "train_diffusion", "evaluator",
+    "robot", "synthesize", "retarget", "ingest", "features", "label", "tags", "train_diffusion", "evaluator",
     "eval_generation", "gmt", "domain_rand", "train_gmt", "eval_tracking", "previews",
 )
 

@@ -443,8 +443,12 @@ def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainCon
 
 # -- resume ------------------------------------------------------------------------------------------------------
 def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str]) -> str:
-    """Hash of everything that shapes a training run except its length (``iterations``) and logging."""
-    skip = {"iterations", "save_interval", "quiet", "eval_steps", "eval_envs", "nthread", "update_threads"}
+    """Hash of everything that shapes a training run except its length (``iterations``) and logging.
+
+    ``save_interval`` is part of it: episodes restart and the termination curriculum steps at checkpoint
+    intervals, so a run resumed with another interval would not equal an uninterrupted one.
+    """
+    skip = {"iterations", "quiet", "eval_steps", "eval_envs", "nthread", "update_threads"}
     train = {k: v for k, v in asdict(cfg).items() if k not in skip}
     return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids, {"resume_format": RESUME_FORMAT})
 

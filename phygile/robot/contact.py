@@ -1,0 +1,146 @@
+"""Floor contact clean-up of a G1 motion from a stance mask: floor alignment, stance-foot pinning.
+
+Shared by the generator's post-processing (:mod:`phygile.gen.contact`, stance from the contact channels)
+and the retargeter (:mod:`phygile.retarget`, stance from the human feet). ``stance`` is (T, 2) bool, left /
+right, in the order of :data:`phygile.robot.floor.FOOT_BODIES`.
+
+* **floor alignment** (:func:`align_to_floor`): in a frame with a stance foot, the root is shifted vertically
+  so that the lowest collision point of the lowest stance foot is at z = 0; between stance frames (flight)
+  the shift is interpolated linearly, so a jump keeps its own height profile; no point of the body may be
+  below the floor in any frame (the shift is raised where it would be);
+* **stance-foot pinning** (:func:`pin_stance_feet`): damped least-squares IK on the six leg joints holds each
+  stance foot's sole point where it was at the start of its stance run (joint limits respected; the joint
+  offsets fade out over ``blend`` frames after lift-off); when the leg cannot reach (IK residual >
+  ``max_residual``), the foot is re-planted where the motion puts it;
+* **root from feet** (:func:`remove_foot_sliding`): the root's horizontal path re-integrated so stance soles
+  do not move.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from phygile.robot.floor import FOOT_BODIES, SOLE_POINT, sole_points
+from phygile.robot.g1 import G1, JOINT_NAMES
+from phygile.robot.kinematics import forward_kinematics, lowest_point, surface_points
+
+_POINTS: weakref.WeakKeyDictionary[G1, tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]] = \
+    weakref.WeakKeyDictionary()
+
+
+def surface_sets(robot: G1) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+    """Collision surface points (geom ids, local points) of the whole body and of each foot (left, right);
+    computed once per robot (the mesh sampling costs ≈ 0.2 s, a clip's clean-up needs them three times)."""
+    if robot not in _POINTS:
+        gid, local = surface_points(robot)
+        feet = [(gid[sel], local[sel]) for sel in
+                (robot.model.geom_bodyid[gid] == robot.body_id(name) for name in FOOT_BODIES)]
+        _POINTS[robot] = ((gid, local), feet)
+    return _POINTS[robot]
+
+
+def _interpolate(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` over frames where ``known`` is False (held at the ends)."""
+    t = np.arange(len(values))
+    if not known.any():
+        return values.copy()
+    return np.interp(t, t[known], values[known])
+
+
+def align_to_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Root height shifted so the lowest stance foot touches z = 0 (see module docstring); (qpos, shift)."""
+    qpos = np.array(qpos, dtype=np.float64)
+    kin = forward_kinematics(robot, qpos, with_geoms=True)
+    body, foot_points = surface_sets(robot)
+    feet = np.stack([lowest_point(robot, kin, p) for p in foot_points], axis=1)  # (T, 2)
+    body_low = lowest_point(robot, kin, body)
+    in_stance = stance.any(axis=1)
+    stance_low = np.where(stance, feet, np.inf).min(axis=1)
+    shift = _interpolate(np.where(in_stance, -stance_low, 0.0), in_stance)
+    if not in_stance.any():  # no contact predicted at all: rest the lowest point on the floor
+        shift = -body_low
+    shift = np.maximum(shift, -body_low)  # nothing below the floor
+    qpos[:, 2] += shift
+    return qpos, shift
+
+
+def remove_foot_sliding(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, float]:
+    """Root xy re-integrated so that feet in stance in two consecutive frames do not move horizontally."""
+    qpos = np.array(qpos, dtype=np.float64)
+    if len(qpos) < 2:
+        return qpos, 0.0
+    kin = forward_kinematics(robot, qpos)
+    soles = sole_points(robot, kin.xpos, kin.xmat)[..., :2]  # (T, 2, 2)
+    held = stance[1:] & stance[:-1]  # (T-1, 2)
+    slide = np.diff(soles, axis=0)  # (T-1, 2 feet, xy)
+    n = held.sum(axis=1, keepdims=True)
+    correction = np.where(n > 0, (slide * held[..., None]).sum(axis=1) / np.maximum(n, 1), 0.0)  # (T-1, xy)
+    qpos[1:, :2] -= np.cumsum(correction, axis=0)
+    return qpos, float(np.linalg.norm(correction, axis=1).sum())
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of every run of True."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
+                    damping: float = 1e-3, tol: float = 1e-5, max_residual: float = 0.02) -> np.ndarray:
+    """Leg IK: each stance foot's sole point held at its position in the first frame of its stance run
+    (re-planted where the motion puts it when the leg cannot reach within ``max_residual`` m)."""
+    import mujoco
+
+    m = robot.model
+    d = mujoco.MjData(m)
+    qpos = np.array(qpos, dtype=np.float64)
+    out = qpos.copy()
+    jacp = np.zeros((3, m.nv))
+    lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    for side, body_name in enumerate(FOOT_BODIES):
+        prefix = body_name.split("_")[0] + "_"
+        joints = np.array([i for i, n in enumerate(JOINT_NAMES) if n.startswith(prefix)
+                           and any(k in n for k in ("hip", "knee", "ankle"))])
+        body = robot.body_id(body_name)
+        qcols, vcols = robot.qpos_adr[joints], robot.dof_adr[joints]
+        offsets = np.zeros((len(qpos), len(joints)))
+        for start, stop in _runs(stance[:, side]):
+            d.qpos[:] = out[start]
+            mujoco.mj_kinematics(m, d)
+            target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+            for t in range(start, stop):
+                d.qpos[:] = out[t]
+                err = np.zeros(3)
+                for _ in range(iters):
+                    mujoco.mj_kinematics(m, d)
+                    mujoco.mj_comPos(m, d)
+                    point = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+                    err = target - point
+                    if np.linalg.norm(err) < tol:
+                        break
+                    mujoco.mj_jac(m, d, jacp, None, point, body)
+                    j = jacp[:, vcols]
+                    dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err)
+                    d.qpos[qcols] = np.clip(d.qpos[qcols] + dq, lo[joints], hi[joints])
+                if np.linalg.norm(err) > max_residual:  # out of reach: re-plant the foot where it is now
+                    d.qpos[:] = out[t]
+                    mujoco.mj_kinematics(m, d)
+                    target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+                offsets[t] = d.qpos[qcols] - out[t, qcols]
+            for k in range(1, blend + 1):  # fade the correction out after lift-off
+                if stop - 1 + k < len(qpos) and not stance[stop - 1 + k, side]:
+                    offsets[stop - 1 + k] = offsets[stop - 1] * (1 - k / (blend + 1))
+        out[:, qcols] = np.clip(out[:, qcols] + offsets, lo[joints], hi[joints])
+    return out
+
+
+def lift_above_floor(robot: G1, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Raise the root where any collision point is below z = 0; (qpos, lift per frame)."""
+    q = np.array(qpos, dtype=np.float64)
+    body_low = lowest_point(robot, forward_kinematics(robot, q, with_geoms=True), surface_sets(robot)[0])
+    lift = np.maximum(0.0, -body_low)
+    q[:, 2] += lift
+    return q, lift
