@@ -14,6 +14,7 @@ from phygile.gmt.policy import load_policy
 from phygile.gmt.train import (
     GMTTrainConfig,
     chunks,
+    clips_digest,
     latest_checkpoint,
     run_signature,
     save_policy,
@@ -55,6 +56,20 @@ def test_run_signature_covers_what_shapes_a_run_but_not_its_length():
     assert run_signature(replace(RUN, save_interval=RUN.save_interval + 1), gmt, dr, ids) != base  # episodes restart there
     assert run_signature(replace(RUN, seed=RUN.seed + 1), gmt, dr, ids) != base
     assert run_signature(RUN, gmt, dr, ["a"]) != base
+
+
+def test_clips_digest_sees_a_change_of_content_under_the_same_ids():
+    import numpy as np
+
+    from phygile.data.motion import MotionClip
+
+    def clip(shift: float) -> MotionClip:
+        q = np.zeros((5, 4))
+        q[:, 0] = 1.0
+        return MotionClip("a", 50.0, np.zeros((5, 3)) + shift, q, np.zeros((5, 29)))
+
+    assert clips_digest([clip(0.0)]) == clips_digest([clip(0.0)])
+    assert clips_digest([clip(0.0)]) != clips_digest([clip(1e-9)])
 
 
 def test_termination_curriculum_scales_every_failure_threshold_down_to_the_paper_values():

@@ -144,6 +144,23 @@ def test_generator_training_resumes_exactly(run_dir, tmp_path):
     assert _train(run_dir, tmp_path / "resumed", 4, lr=1e-3)["resumed_from"] == 0
 
 
+def test_generator_checkpoint_of_other_data_is_not_resumed(run_dir, tmp_path):
+    """Same params, other training data (a clip's labels changed): the run starts afresh, so a clean
+    ``dvc repro`` and one with a persisted checkpoint write the same model."""
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    data = tmp_path / "data"
+    shutil.copytree(run_dir, data, ignore=shutil.ignore_patterns("gen*", "live*"))
+    assert _train(data, tmp_path / "gen", 3)["resumed_from"] == 0
+    assert _train(data, tmp_path / "gen", 3)["resumed_from"] == 3
+    t = pq.read_table(data / "difficulty.parquet").to_pandas()
+    t.loc[t.index[0], "level"] = int(t["level"].iloc[0]) % 10 + 1
+    t.to_parquet(data / "difficulty.parquet")
+    assert _train(data, tmp_path / "gen", 3)["resumed_from"] == 0
+
+
 def test_generate_command_writes_robot_motion(run_dir, tmp_path):
     _train(run_dir, tmp_path / "gen", 2)
     out = tmp_path / "wave.csv"

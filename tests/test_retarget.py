@@ -350,3 +350,23 @@ def test_bvh_export_reads_back_as_the_g1_bodies(robot):
 def test_skeleton_type_is_consistent():
     sk = Skeleton(["a", "a_end"], np.array([-1, 0]), np.zeros((2, 3)), [("Xposition",), ()])
     assert sk.num_channels == 1 and BVH(sk, 0.5, np.zeros((3, 1))).fps == 2.0
+
+
+def test_readme_worked_example_map_retargets_its_skeleton(robot, tmp_path):
+    """The README's joint-map example is valid and works on a skeleton with its names."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("A new skeleton's joint map", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "mocapbank.yaml").write_text(block)
+    jm = load_joint_map(tmp_path / "mocapbank.yaml")
+    names = {"pelvis": "Hips", "torso_link": "Chest"}
+    for side, s in (("left", "Left"), ("right", "Right")):
+        names |= {f"{side}_shoulder_pitch_link": f"{s}Collar", f"{side}_shoulder_roll_link": f"{s}Shoulder",
+                  f"{side}_elbow_link": f"{s}Elbow", f"{side}_wrist_yaw_link": f"{s}Wrist",
+                  f"{side}_hip_pitch_link": f"{s}Hip", f"{side}_knee_link": f"{s}Knee",
+                  f"{side}_ankle_roll_link": f"{s}Ankle"}
+    q = _procedural(robot, "walk")
+    bvh = g1_to_bvh(robot, q, 30.0, names=names, proportions=HUMAN, toe_name="Ankle_end")
+    h = HumanMotion("mb", 30.0, list(bvh.skeleton.names), to_robot_frame(bvh.forward_kinematics()[0], 0.01, "y"))
+    res = retarget_clip(h, Retargeter(robot, jm), CleanupConfig(), GateConfig())
+    assert res.rejected is None, res.rejected
+    assert np.abs(res.clip.dof_pos - q[:, 7:]).mean() <= 0.05

@@ -30,6 +30,28 @@ def config_signature(*configs: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+def content_digest(*parts: Any) -> str:
+    """sha256 over files (their bytes, read in chunks), numpy arrays (dtype, shape, bytes) and strings, in order;
+    ``None`` parts count as absent. A resume signature's data part: checkpoints of a run on other data never
+    resume."""
+    h = hashlib.sha256()
+    for part in parts:
+        if part is None:
+            h.update(b"<none>")
+        elif isinstance(part, np.ndarray):
+            a = np.ascontiguousarray(part)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+        elif isinstance(part, str | os.PathLike) and Path(part).is_file():
+            h.update(Path(part).name.encode())
+            with open(part, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+        else:
+            h.update(str(part).encode())
+    return h.hexdigest()
+
+
 def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> None:
     with atomic_path(path) as tmp:
         torch.save(state, tmp)

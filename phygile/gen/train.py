@@ -2,7 +2,8 @@
 
 AdamW with linear warm-up, gradient clipping, ASFO-weighted sampling with rarity mirroring
 (:mod:`phygile.gen.data`), checkpoints every ``ckpt_every`` steps (model, optimizer, step, RNG state) from
-which a killed run resumes with no lost step beyond the last checkpoint, dvclive curves, and a final
+which a killed run resumes with no lost step beyond the last checkpoint (only a checkpoint of the same params
+and the same input bytes: features, motions, stats, ASFO, labels), dvclive curves, and a final
 ``generator.pt`` (state dict, loaded with ``weights_only=True``) + ``generator.json`` (configs, encoder,
 feature stats) that :mod:`phygile.gen.inference` reads.
 """
@@ -19,7 +20,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from phygile.core.checkpoint import config_signature, load_checkpoint, restore_rng, rng_state, save_checkpoint
+from phygile.core.checkpoint import (
+    config_signature,
+    content_digest,
+    load_checkpoint,
+    restore_rng,
+    rng_state,
+    save_checkpoint,
+)
 from phygile.core.io import atomic_path, write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress as progress_bar
@@ -102,8 +110,12 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         val_batch = None
     model = Generator(gcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    # what shapes the optimisation trajectory; the step budget and logging cadence may change on resume
-    sig = config_signature({k: v for k, v in asdict(tcfg).items() if k not in RESUMABLE_FIELDS}, gcfg)
+    # what shapes the optimisation trajectory (params and the bytes of every input the data are read from);
+    # the step budget and logging cadence may change on resume
+    data_files = [*sorted(Path(paths.features).glob("*.parquet")), paths.motions, paths.stats, paths.asfo,
+                  paths.difficulty]
+    sig = config_signature({k: v for k, v in asdict(tcfg).items() if k not in RESUMABLE_FIELDS}, gcfg,
+                           {"data": content_digest(*data_files)})
     paths.out.mkdir(parents=True, exist_ok=True)
     ckpt_path = paths.out / "ckpt.pt"
     start = 0

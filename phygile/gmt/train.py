@@ -6,11 +6,12 @@ replace the MLP without touching this code), and trains to ``iterations`` **tota
 
 * checkpoints are rsl-rl's own ``model_<it>.pt`` in ``out_dir/checkpoints`` (``it`` = index of the last
   completed iteration, every ``save_interval`` and at the end), next to ``signature.json`` (the hash of
-  every setting that shapes the run except ``iterations``);
+  every setting that shapes the run except ``iterations``, and of the training clips' content);
 * if the checkpoints were made with the same signature, the latest readable one is loaded
   (``torch.load(weights_only=True)``; the rsl-rl checkpoint holds only state dicts and ints) and training
   continues at ``it + 1`` (raising ``iterations`` extends a finished run; a call whose target is already
-  reached trains nothing); checkpoints of other settings are deleted and training starts afresh;
+  reached trains nothing); checkpoints of other settings or data are moved to ``superseded-<signature>/``
+  (never deleted) and training starts afresh;
 * the final actor is written atomically to ``out_dir/policy.pt`` (:func:`save_policy`), the input of
   ``eval_tracking`` and ``export-onnx``;
 * the freshly initialized policy (seeded) and the trained one are evaluated deterministically (action =
@@ -44,12 +45,12 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
-from phygile.core.checkpoint import config_signature, save_checkpoint
+from phygile.core.checkpoint import config_signature, content_digest, save_checkpoint
 from phygile.core.io import write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.mirror import mirror_clip
-from phygile.data.motion import read_motions
+from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary
@@ -442,6 +443,11 @@ def save_policy(path: str | Path, actor: torch.nn.Module, train_cfg: GMTTrainCon
 
 
 # -- resume ------------------------------------------------------------------------------------------------------
+def clips_digest(clips: list[MotionClip]) -> str:
+    """Content hash of the training clips (ids, frame rates and motion arrays)."""
+    return content_digest(*(x for c in clips for x in (c.clip_id, repr(c.fps), c.root_pos, c.root_quat, c.dof_pos)))
+
+
 def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str]) -> str:
     """Hash of everything that shapes a training run except its length (``iterations``) and logging.
 
@@ -541,7 +547,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
-    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, ids))
+    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)]))
     start = 0
     if resume is not None:
         state, it = resume
