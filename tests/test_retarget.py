@@ -370,3 +370,28 @@ def test_readme_worked_example_map_retargets_its_skeleton(robot, tmp_path):
     res = retarget_clip(h, Retargeter(robot, jm), CleanupConfig(), GateConfig())
     assert res.rejected is None, res.rejected
     assert np.abs(res.clip.dof_pos - q[:, 7:]).mean() <= 0.05
+
+
+def test_duplicate_joint_names_are_refused():
+    text = _chain("ZXY", (0, 0, 0), (0, 0, 0)).replace("JOINT Knee", "JOINT Hips")
+    with pytest.raises(FormatError, match="duplicate joint name 'Hips'") as e:
+        parse_bvh(text, "dup.bvh")
+    assert e.value.where == "line 7"
+
+
+def test_cli_retarget_renders_a_gif(robot, tmp_path, capsys):
+    from phygile.cli import main
+    from phygile.retarget.bvh import write_bvh
+
+    q = _procedural(robot, "wave", 1.0)[:12]
+    write_bvh(tmp_path / "short.bvh", g1_to_bvh(robot, q, 25.0, proportions=HUMAN))
+    rc = main(["retarget", str(tmp_path / "short.bvh"), "--out", str(tmp_path / "s.csv"), "--fps", "25",
+               "--render", str(tmp_path / "s.gif")])
+    if rc == 3:
+        pytest.skip(f"no headless GL backend: {capsys.readouterr().err.strip()}")
+    assert rc == 0, capsys.readouterr().err
+    import imageio.v3 as iio
+
+    frames = iio.imread(tmp_path / "s.gif", index=None)
+    assert frames.shape[0] == 12 and frames.shape[1:3] == (480, 640)
+    assert frames.std() > 5  # a lit scene, not a blank image

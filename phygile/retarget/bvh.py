@@ -145,19 +145,23 @@ def _floats(lines: _Lines, line: int, toks: list[str], n: int, what: str) -> lis
     return out
 
 
+def _add_joint(lines: _Lines, line: int, sk: dict[str, list], name: str, parent: int, offset: list[float] | None) -> int:
+    if name in sk["names"]:
+        raise lines.fail(line, f"duplicate joint name {name!r}")
+    sk["names"].append(name)
+    sk["parents"].append(parent)
+    sk["offsets"].append(offset)
+    sk["channels"].append(())
+    return len(sk["names"]) - 1
+
+
 def _parse_joint(lines: _Lines, name: str, parent: int, sk: dict[str, list], depth: int) -> None:
     if depth > MAX_DEPTH:
         raise lines.fail(lines.items[lines.k - 1][0], f"hierarchy nested deeper than {MAX_DEPTH}")
     ln, toks = lines.next("'{'")
     if toks != ["{"]:
         raise lines.fail(ln, f"expected '{{' after joint {name!r}, got {' '.join(toks)!r}")
-    idx = len(sk["names"])
-    if name in sk["names"]:
-        raise lines.fail(ln, f"duplicate joint name {name!r}")
-    sk["names"].append(name)
-    sk["parents"].append(parent)
-    sk["offsets"].append(None)
-    sk["channels"].append(())
+    idx = _add_joint(lines, ln, sk, name, parent, None)
     while True:
         ln, toks = lines.next("OFFSET, CHANNELS, JOINT, End Site or '}'")
         key = toks[0]
@@ -190,13 +194,7 @@ def _parse_joint(lines: _Lines, name: str, parent: int, sk: dict[str, list], dep
             ln4, t4 = lines.next("'}'")
             if t4 != ["}"]:
                 raise lines.fail(ln4, "expected '}' closing the End Site")
-            end = f"{name}_end"
-            if end in sk["names"]:
-                raise lines.fail(ln3, f"duplicate joint name {end!r}")
-            sk["names"].append(end)
-            sk["parents"].append(idx)
-            sk["offsets"].append(off)
-            sk["channels"].append(())
+            _add_joint(lines, ln3, sk, f"{name}_end", idx, off)
         elif key == "}":
             if sk["offsets"][idx] is None:
                 raise lines.fail(ln, f"joint {name!r} has no OFFSET")
