@@ -187,7 +187,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     print(f"retarget: {m['frames']} frames at {m['fps']:g} fps, scale {m['scale']}, keypoint error "
           f"{m['keypoint_error_mm']} mm, joint-limit violations {m['joint_limit_violations']}, self-collision "
           f"frames {m['self_collision_frames']}, skating {m['skating']} (input {m['input_skating']}), "
-          f"{m['solver_fps']} frames/s")
+          f"{m['frames'] / max(res.solve_seconds, 1e-9):.0f} frames/s")
     if res.clip is None and not args.force:
         r = res.rejected or {}
         print(f"retarget: rejected by the quality gate: {r.get('where', '')}: {r.get('reason', '')} "

@@ -27,13 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params(a.params)
     cfg = RetargetConfig.from_params(params.get("retarget"))
     report = run_retarget(cfg, G1(G1Config.from_params(params.get("robot"))), a.out)
+    timing = report.pop("timing")  # printed, never written: the outputs are the same bytes on every run
     write_json(a.report, report)
     write_json(a.metrics, {"accepted": report["accepted"], "rejected": len(report["rejected"]), **report["summary"]})
     write_text(a.table, report_table(report))
     s = report["summary"]
     print(f"retarget: {report['accepted']} clips accepted ({s['seconds']} s), {len(report['rejected'])} rejected; "
           f"keypoint error {s['keypoint_error_mm']} mm, skating {s['skating']} (input {s['input_skating']}), "
-          f"{s['solver_fps']} frames/s -> {a.out}")
+          f"{timing['frames'] / max(timing['solve_seconds'], 1e-9):.0f} frames/s -> {a.out}")
     for r in report["rejected"]:
         print(f"  rejected {r['file']}: {r.get('where', '')}: {r['reason']}", file=sys.stderr)
     if cfg.sources and not report["accepted"]:

@@ -395,3 +395,15 @@ def test_cli_retarget_renders_a_gif(robot, tmp_path, capsys):
     frames = iio.imread(tmp_path / "s.gif", index=None)
     assert frames.shape[0] == 12 and frames.shape[1:3] == (480, 640)
     assert frames.std() > 5  # a lit scene, not a blank image
+
+
+def test_stage_outputs_are_the_same_bytes_on_every_run(robot, tmp_path):
+    """No timing in what the stage writes (DVC hashes it): two runs give identical reports and clip files."""
+    cfg = _config(tmp_path, extra_bad=False)
+    a = run_retarget(cfg, robot, tmp_path / "a", progress=False)
+    b = run_retarget(cfg, robot, tmp_path / "b", progress=False)
+    assert a.pop("timing")["frames"] == 181 and b.pop("timing")["frames"] == 181
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert report_table(a) == report_table(b)
+    for name in ("walk.npz", "walk.csv"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()

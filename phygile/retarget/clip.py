@@ -9,7 +9,8 @@
   violations (frame × joint beyond the model's range), self-collision frames (any contact between two robot
   bodies deeper than ``self_collision_depth``), penetration / floating / skating of the output
   (:func:`phygile.robot.floor.floor_metrics`, the generation metrics' definitions) and the skating of the
-  input feet with the same definition;
+  input feet with the same definition; no timing (the solver's speed is ``bench/retarget_speed.py``'s, so the
+  report is the same bytes on every run);
 * **gate**: a clip over any of the ``gate`` bounds is rejected with the reason and the frame range.
 """
 
@@ -67,6 +68,7 @@ class Retargeted:
     rejected: dict[str, str] | None = None
     stance: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), bool))
     qpos: np.ndarray = field(default_factory=lambda: np.zeros((0, 36)))  # the cleaned-up output, also when rejected
+    solve_seconds: float = 0.0  # wall time of the IK (kept out of ``metrics``: reports stay byte-reproducible)
 
 
 def _majority3(mask: np.ndarray) -> np.ndarray:
@@ -158,7 +160,6 @@ def retarget_clip(human: HumanMotion, rt: Retargeter, cleanup: CleanupConfig, ga
         "skating": round(fm.skating_ratio, 4),
         "input_skating": round(skating_ratio(feet_in, human.fps), 4),
         "stance_share": round(float(stance.any(axis=1).mean()), 3),
-        "solver_fps": round(human.num_frames / max(solved.solve_seconds, 1e-9), 1),
         "iterations_per_frame": round(solved.iterations / human.num_frames, 2),
     }
     reasons = []
@@ -174,10 +175,11 @@ def retarget_clip(human: HumanMotion, rt: Retargeter, cleanup: CleanupConfig, ga
         reasons.append((f"penetration {fm.penetration_mm:.1f} mm > {gate.max_penetration_mm}", ""))
     if reasons:
         return Retargeted(None, metrics, {"file": human.source, "where": reasons[0][1],
-                                          "reason": "; ".join(r for r, _ in reasons)}, stance, q)
+                                          "reason": "; ".join(r for r, _ in reasons)}, stance, q,
+                          solved.solve_seconds)
     clip = MotionClip(human.clip_id, human.fps, q[:, :3], q[:, 3:7], q[:, 7:], source=human.source)
     metrics["height_shift_mm"] = round(float(1000 * np.mean(shift)), 2)
-    return Retargeted(clip, metrics, None, stance, q)
+    return Retargeted(clip, metrics, None, stance, q, solved.solve_seconds)
 
 
 def write_mjlab_npz(path: str | os.PathLike[str], robot: G1, clip: MotionClip) -> None:

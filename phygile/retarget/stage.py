@@ -69,11 +69,13 @@ class RetargetConfig:
 
 
 def run_retarget(cfg: RetargetConfig, robot: G1, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Retarget every source file into ``out_dir`` (replaced atomically); returns the report."""
+    """Retarget every source file into ``out_dir`` (replaced atomically); returns the report (deterministic)
+    and, under ``"timing"``, the solver's frames and seconds (not to be written to DVC outputs)."""
     clips: list[dict[str, Any]] = []
     rejected: list[dict[str, str]] = []
     solvers: dict[str, tuple[JointMap, Retargeter]] = {}
     seen: dict[str, str] = {}
+    timing = [0, 0.0]  # frames, seconds
     with atomic_path(out_dir) as tmp:
         tmp.mkdir(parents=True)
         (tmp / "texts").mkdir()
@@ -99,6 +101,8 @@ def run_retarget(cfg: RetargetConfig, robot: G1, out_dir: str | Path, progress: 
                     rejected.append({"file": str(f), "where": "", "reason": str(e).strip("'\"")})
                     continue
                 seen[human.clip_id] = str(f)
+                timing[0] += human.num_frames
+                timing[1] += res.solve_seconds
                 row = {"clip_id": human.clip_id, "file": str(f), "joint_map": jm.name, **res.metrics}
                 if res.clip is None:
                     rejected.append({**(res.rejected or {}), "file": str(f)})
@@ -119,10 +123,11 @@ def run_retarget(cfg: RetargetConfig, robot: G1, out_dir: str | Path, progress: 
     report = {
         "accepted": len(acc), "rejected": rejected, "clips": clips,
         "summary": {k: mean(k) for k in ("keypoint_error_mm", "penetration_mm", "floating_mm", "skating",
-                                         "input_skating", "solver_fps")}
+                                         "input_skating")}
                    | {"joint_limit_violations": sum(c["joint_limit_violations"] for c in acc),
                       "self_collision_frames": sum(c["self_collision_frames"] for c in acc),
                       "seconds": round(sum(c["seconds"] for c in acc), 3)},
+        "timing": {"frames": timing[0], "solve_seconds": timing[1]},
     }
     return report
 
@@ -130,13 +135,13 @@ def run_retarget(cfg: RetargetConfig, robot: G1, out_dir: str | Path, progress: 
 def report_table(report: dict[str, Any]) -> str:
     """Markdown table of the report (``metrics/retarget.md``)."""
     cols = ("clip_id", "joint_map", "seconds", "scale", "keypoint_error_mm", "joint_limit_violations",
-            "self_collision_frames", "penetration_mm", "floating_mm", "skating", "input_skating", "solver_fps",
-            "accepted")
+            "self_collision_frames", "penetration_mm", "floating_mm", "skating", "input_skating",
+            "iterations_per_frame", "accepted")
     lines = ["# Retargeting (human motion → G1)", "",
              "Keypoint error: mean distance of each mapped G1 body to its scaled human joint (mm, before the floor "
              "shift). Penetration / floating / skating: the generation metrics' definitions on the output; "
-             "input skating: the same on the human's lowest foot joints. Solver fps: frames per second of the IK "
-             "(this machine, one process).", "",
+             "input skating: the same on the human's lowest foot joints. Solver speed: `bench/retarget_speed.py` "
+             "(timings stay out of this file so that it is the same on every run).", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in report["clips"]:
         lines.append("| " + " | ".join(str(c.get(k, "")) for k in cols) + " |")
