@@ -83,8 +83,7 @@ def foot_points(human: HumanMotion, feet: dict[str, tuple[str, ...]], scale: flo
     out = []
     for side in ("left", "right"):
         pts = np.stack([human.joint(j) for j in feet[side]], axis=1) * scale  # (T, k, 3)
-        low = pts[np.arange(len(pts)), np.argmin(pts[..., 2], axis=1)]
-        low = low.copy()
+        low = pts[np.arange(len(pts)), np.argmin(pts[..., 2], axis=1)]  # fancy indexing: a copy
         low[:, 2] -= np.percentile(low[:, 2], 5)
         out.append(low)
     return np.stack(out, axis=1)

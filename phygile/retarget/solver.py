@@ -33,6 +33,7 @@ from phygile.core.params import bounded, from_params
 from phygile.retarget.human import HumanMotion
 from phygile.retarget.joint_map import Frame, JointMap, check_against_robot
 from phygile.robot.g1 import G1, JOINT_NAMES
+from phygile.robot.kinematics import forward_kinematics
 
 #: body groups whose geoms avoid each other (names without the side prefix where a side applies)
 ARM_BODIES = ("shoulder_yaw_link", "elbow_link", "wrist_roll_link", "wrist_pitch_link", "wrist_yaw_link")
@@ -295,17 +296,13 @@ class Retargeter:
 
     def keypoint_error(self, qpos: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """(T, B) distance of each active position task's body to its target (inactive ones NaN)."""
-        m = self.model
-        d = mujoco.MjData(m)
+        kin = forward_kinematics(self.robot, qpos)
         err = np.full(pos.shape[:2], np.nan)
-        cols = [k for k, b in enumerate(self.active) if b.position > 0]
-        for t in range(len(qpos)):
-            d.qpos[:] = qpos[t]
-            mujoco.mj_kinematics(m, d)
-            for k in cols:
-                b = self.active[k]
-                p = d.site_xpos[m.site(b.body).id] if self.frame_type[b.body] == "site" else d.xpos[m.body(b.body).id]
-                err[t, k] = np.linalg.norm(p - pos[t, k])
+        for k, b in enumerate(self.active):
+            if b.position > 0:
+                idx = self.model.site(b.body).id if self.frame_type[b.body] == "site" else self.model.body(b.body).id
+                p = kin.site_xpos[:, idx] if self.frame_type[b.body] == "site" else kin.xpos[:, idx]
+                err[:, k] = np.linalg.norm(p - pos[:, k], axis=-1)
         return err
 
 
