@@ -86,6 +86,7 @@ stages:
       - phygile/data/motion.py
       - phygile/robot/__init__.py
       - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
     params:
       - ingest
       - features.fps
@@ -447,6 +448,167 @@ stages:
     metrics:
       - metrics/tracking.json:
           cache: false
+
+  finetune_gmt:
+    cmd: python stages/finetune_gmt.py --gmt models/gmt --generator models/gen/ours --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --out models/gmt_ft --live metrics/finetune_gmt --metrics metrics/finetune_gmt.json
+    deps:
+      - stages/finetune_gmt.py
+      - models/gmt/checkpoints
+      - models/gen/ours
+      - data/processed/motions.parquet
+      - data/processed/difficulty.parquet
+      - data/processed/features/clips.parquet
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
+      - phygile/asfo/mirror.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/mirror.py
+      - phygile/data/motion.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/mirror.py
+      - phygile/features/stats.py
+      - phygile/finetune/__init__.py
+      - phygile/finetune/execute.py
+      - phygile/finetune/horizon.py
+      - phygile/finetune/tracker.py
+      - phygile/gen
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
+      - phygile/gmt/env.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mdp
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/gmt/train.py
+      - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/sim
+    params:
+      - finetune_gmt
+      - perform
+      - train_gmt
+      - gmt
+      - domain_rand
+      - robot
+    outs:
+      - models/gmt_ft/checkpoints:
+          persist: true     # round checkpoints: a killed run resumes after its last round
+      - models/gmt_ft/policy.pt
+    metrics:
+      - metrics/finetune_gmt.json:
+          cache: false
+      - metrics/finetune_gmt/metrics.json:
+          cache: false
+          persist: true
+    plots:
+      - metrics/finetune_gmt/plots/metrics:
+          cache: false
+          persist: true
+          x: step
+
+  evaluate:
+    cmd: python stages/evaluate.py --evaluator models/evaluator/evaluator.pt --generator models/gen/ours --policy models/gmt/policy.pt --finetuned models/gmt_ft/policy.pt --features data/processed/features --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --tracking metrics/tracking.md --rollouts rollouts_perform --metrics metrics/report.json --report metrics/report.md --plots metrics/report
+    deps:
+      - stages/evaluate.py
+      - models/evaluator/evaluator.pt
+      - models/gen/ours
+      - models/gmt/policy.pt
+      - models/gmt_ft/policy.pt
+      - data/processed/features
+      - data/processed/motions.parquet
+      - data/processed/difficulty.parquet
+      - metrics/tracking.md
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
+      - phygile/asfo/mirror.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/mirror.py
+      - phygile/data/motion.py
+      - phygile/eval/__init__.py
+      - phygile/eval/checks.py
+      - phygile/eval/evaluator.py
+      - phygile/eval/execution.py
+      - phygile/eval/generation.py
+      - phygile/eval/metrics.py
+      - phygile/eval/representation.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/mirror.py
+      - phygile/features/stats.py
+      - phygile/finetune/__init__.py
+      - phygile/finetune/execute.py
+      - phygile/finetune/horizon.py
+      - phygile/finetune/rollout.py
+      - phygile/gen
+      - phygile/gmt/__init__.py
+      - phygile/gmt/config.py
+      - phygile/gmt/env.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mcap_log.py
+      - phygile/gmt/mdp
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/sim
+    params:
+      - evaluate
+      - perform
+      - gmt
+      - robot
+    outs:
+      - rollouts_perform
+      - metrics/report.md:
+          cache: false
+    metrics:
+      - metrics/report.json:
+          cache: false
+    plots:
+      - metrics/report/executed_per_level.csv:
+          cache: false
+          x: level
+          y: executed
+          template: bar_horizontal
+      - metrics/report/physics.csv:
+          cache: false
+          x: method
+          y: value
+          template: bar_horizontal
 
   export_onnx:
     cmd: python stages/export_onnx.py --policy models/gmt/policy.pt --out models/gmt/policy.onnx --metrics metrics/export_onnx.json

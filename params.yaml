@@ -341,3 +341,41 @@ previews:                 # contact sheets metrics/previews/*.png (docs/previews
   contacts: true          # sole markers: green planted, red sliding
   trail_s: 2.0            # fading root trail, seconds (0: none)
   mesh_cell: 0.006        # m, vertex clustering of the render meshes (0: Menagerie's full 393k triangles)
+
+perform:                  # text -> generate-simulate-select (paper, "Physics-Prefix-Guided ... Fine-tuning")
+  segment_s: 1.0          # each generated continuation (paper: 1 s)
+  lookahead_s: 0.5        # generated and simulated past the segment, not kept (receding horizon)
+  prefix_s: 0.5           # executed motion fed back as the inpainted prefix
+  stand_s: 0.5            # standing start executed before the first segment (>= prefix_s)
+  candidates: 4           # continuations generated + simulated together per round
+  max_tries: 3            # rounds per segment before the prompt ends as failed
+  tolerance_m: 0.15       # MPJPE above which a continuation is rejected
+  smooth_s: 0.067         # Gaussian low-pass sigma of the recovered reference (s)
+  blend_s: 0.2            # junction offset to the robot's state fades over this time
+  terminal: stand         # known target frame of the last segment: stand | none
+  guidance: 2.5
+  steps: 10               # DDIM steps
+  negative: null
+  seed: 0
+  nthread: 0
+
+finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, generator frozen
+  rounds: 3
+  iterations: 120         # PPO iterations per round (train_gmt's PPO settings)
+  prompts: 24             # training captions rolled out per round
+  seconds: 3.0
+  generated_share: 0.5    # sampling share of the rollout references
+  stand_share: 0.25       # sampling share of the standing reference (0.1 -> 0.25 measured better)
+  stand_s: 10.0
+  learning_rate: null     # null: the trained run's adaptive rate goes on
+  seed: 0
+
+evaluate:                 # final report: execution / generation / tracking tables
+  seconds: 3.0            # cap on each test pair's length
+  max_pairs: null
+  min_frames: 16
+  r_batch: 32
+  diversity_pairs: 300
+  mcap_prompts: 4
+  seed: 0
+  threads: 2

@@ -4,6 +4,7 @@
     phygile eval-tracking --policy models/gmt/policy.pt --out eval/       # tracking table + MCAP rollouts
     phygile eval-tracking --out eval/ --render mp4                        # + eval/renders/<policy>_<clip>.mp4
     phygile eval-tracking --motions my_clips/*.csv --fps 60 --out eval/   # any motion files (one "unlabeled" row)
+    phygile perform "a person jumps forward" --seconds 6 --out jump   # executed motion + MCAP, success, MPJPE
     phygile export-onnx --policy models/gmt/policy.pt --out policy.onnx
     phygile check-params params.paper.yaml                              # every section, dotted-key errors
 
@@ -151,6 +152,73 @@ def cmd_eval_tracking(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_perform(args: argparse.Namespace) -> int:
+    """text → generate–simulate–select → the executed motion (exit 4 when it could not be executed to the end)."""
+    if args.render and (rc := _select_gl("perform")):
+        return rc
+    import time
+
+    from phygile.data.formats import write_mjlab_csv, write_mjlab_npz
+    from phygile.finetune.execute import Tracker
+    from phygile.finetune.horizon import PerformConfig, perform
+    from phygile.finetune.rollout import write_performances
+    from phygile.gen.inference import TextToMotion
+    from phygile.gmt.config import GMTConfig
+
+    t0 = time.perf_counter()
+    params = load_params(args.params)
+    cfg = PerformConfig.from_params(section(params, "perform"))
+    for key in ("seed", "candidates", "max_tries", "tolerance_m", "negative"):
+        if getattr(args, key) is not None:
+            setattr(cfg, key, getattr(args, key))
+    model, policy = Path(args.model), Path(args.policy)
+    if not (model / "generator.pt").is_file():
+        print(f"perform: {model}: no trained generator; run `dvc repro train_diffusion` (or pass --model)",
+              file=sys.stderr)
+        return 2
+    if not policy.is_file():
+        print(f"perform: {policy}: no trained tracker; run `dvc repro finetune_gmt` (or `train_gmt`, then pass "
+              f"--policy models/gmt/policy.pt)", file=sys.stderr)
+        return 2
+    robot = _robot(params)
+    tracker = Tracker(robot, policy, GMTConfig.from_params(section(params, "gmt")), nthread=cfg.nthread)
+    gen = TextToMotion(model, threads=args.threads)
+    res = perform(gen, tracker, [args.text], args.seconds, cfg)[0]
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    clip = res.executed
+    write_mjlab_csv(out.with_suffix(".csv"), clip)
+    write_mjlab_npz(out.with_suffix(".npz"), robot, clip)
+    write_mjlab_csv(out.with_name(out.name + "_reference.csv"), res.reference)
+    write_performances(out.with_suffix(".mcap"), robot, [res])
+    write_json(out.with_suffix(".json"), {**res.record(), "params": cfg.__dict__})
+    wall = time.perf_counter() - t0
+    rec = res.record()
+    print(f"perform: \"{args.text}\" {'EXECUTED' if res.success else 'NOT EXECUTED'}: {rec['executed_s']:.2f} s "
+          f"executed of {0.0 if not res.executions else res.executions[0].steps / clip.fps:.2f} s standing + "
+          f"{args.seconds:g} s asked; MPJPE {1000 * rec['mpjpe_m']:.0f} mm; {res.tries} candidates simulated "
+          f"in {len(res.segments)} segments; {wall:.1f} s wall")
+    if res.failure:
+        print(f"perform: {res.failure}", file=sys.stderr)
+    print(f"perform: -> {out.with_suffix('.csv')} (+ .npz, .mcap, .json, {out.name}_reference.csv)")
+    if args.render:
+        from phygile.robot.render import RenderUnavailable, render_frames, write_animation
+        from phygile.viz.sheet import draw_caption
+
+        try:
+            every = max(1, round(clip.fps / 25))
+            frames = [draw_caption(f, f"“{args.text}”", f"t {k * every / clip.fps:5.2f} s")
+                      for k, f in enumerate(render_frames(robot, clip.qpos, every=every, fps=clip.fps))]
+            for path in args.render:
+                write_animation(frames, path, clip.fps / every)
+        except RenderUnavailable as e:
+            print(f"perform: cannot render: {e}", file=sys.stderr)
+            return 3
+        print(f"perform: rendered -> {', '.join(args.render)}")
+
+    return 0 if res.success else 4
+
+
 def cmd_export_onnx(args: argparse.Namespace) -> int:
     from phygile.gmt.export import export_policy_file
 
@@ -166,8 +234,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     if args.render and (rc := _select_gl("retarget")):
         return rc
     from phygile.data.errors import FormatError
-    from phygile.data.formats import write_mjlab_csv
-    from phygile.retarget.clip import retarget_clip, write_mjlab_npz
+    from phygile.data.formats import write_mjlab_csv, write_mjlab_npz
+    from phygile.retarget.clip import retarget_clip
     from phygile.retarget.human import read_human
     from phygile.retarget.joint_map import load_joint_map
     from phygile.retarget.solver import Retargeter
@@ -222,9 +290,12 @@ def check_all_sections(params: dict) -> list[str]:
     """Validate every section of a params file through its stage's config; returns the sections checked."""
     from phygile.data.ingest import IngestConfig
     from phygile.data.synth import SynthConfig
+    from phygile.eval.execution import EvaluateConfig
     from phygile.eval.generation import EvalGenConfig
     from phygile.eval.train_evaluator import TrainEvaluatorConfig
     from phygile.features.extract import FeatureConfig
+    from phygile.finetune.horizon import PerformConfig
+    from phygile.finetune.tracker import FinetuneGMTConfig
     from phygile.gen.config import GenConfig
     from phygile.gen.train import TrainConfig
     from phygile.gmt.config import GMTConfig
@@ -258,7 +329,8 @@ def check_all_sections(params: dict) -> list[str]:
         "train_diffusion": diffusion, "evaluator": evaluator, "eval_generation": EvalGenConfig.from_params,
         "gmt": GMTConfig.from_params, "domain_rand": DomainRandConfig.from_params,
         "train_gmt": GMTTrainConfig.from_params, "eval_tracking": TrackingEvalConfig.from_params,
-        "previews": PreviewsConfig.from_params,
+        "previews": PreviewsConfig.from_params, "perform": PerformConfig.from_params,
+        "finetune_gmt": FinetuneGMTConfig.from_params, "evaluate": EvaluateConfig.from_params,
     }
     for name in params:
         checks[name](params[name] or {})
@@ -297,6 +369,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--raw", action="store_true",
                    help="write the raw features inverse (no floor alignment / stance-foot clean-up)")
     s.set_defaults(func=cmd_generate)
+
+    s = sub.add_parser("perform", help="text -> generate-simulate-select -> the motion the robot executed")
+    s.add_argument("text")
+    s.add_argument("--seconds", type=float, default=4.0, help="length after the standing start")
+    s.add_argument("--out", required=True, help="output path stem: .csv/.npz (executed), .mcap, .json")
+    s.add_argument("--model", default="models/gen/ours", help="a train_diffusion output folder")
+    s.add_argument("--policy", default="models/gmt_ft/policy.pt", help="the tracker (default: the fine-tuned one)")
+    s.add_argument("--seed", type=int, default=None, help="default: params perform.seed")
+    s.add_argument("--candidates", type=int, default=None, help="continuations per round (perform.candidates)")
+    s.add_argument("--max-tries", dest="max_tries", type=int, default=None, help="rounds per segment")
+    s.add_argument("--tolerance", dest="tolerance_m", type=float, default=None, help="MPJPE tolerance (m)")
+    s.add_argument("--negative", default=None, help="negative prompt")
+    s.add_argument("--threads", type=int, default=2, help="torch threads of the generator")
+    s.add_argument("--render", nargs="+", default=None, metavar="FILE", help="also render to FILE.gif / FILE.mp4")
+    s.set_defaults(func=cmd_perform)
 
     s = sub.add_parser("eval-tracking", help="tracking table (MPJPE / MPJAE / MPJVE / success) + MCAP rollouts")
     s.add_argument("--policy", default="models/gmt/policy.pt")

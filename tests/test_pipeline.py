@@ -263,3 +263,75 @@ def test_gmt_stages_through_the_cli(run_dir, tmp_path):
     res = json.loads((ext / "tracking.json").read_text())
     assert res["num_clips"] == 1 and res["split"] == "external" and set(res["trained"]["per_level"]) == {"unlabeled"}
     assert "| GMT (PPO, MLP) | unlabeled | 1 |" in (ext / "tracking.md").read_text()
+
+
+def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
+    """train_gmt (tiny) → finetune_gmt → evaluate → `phygile perform`: every output is written, the report has
+    every row, a killed fine-tuning resumes after its last round, and perform explains a missing tracker."""
+    params = yaml.safe_load((run_dir / "params.yaml").read_text())
+    params["train_gmt"].update(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
+                               num_mini_batches=2, actor_hidden_dims=[32], critic_hidden_dims=[32], eval_steps=5,
+                               nthread=1, levels=list(range(1, 11)))
+    params["finetune_gmt"].update(rounds=2, iterations=1, prompts=2, seconds=1.0, stand_s=1.0)
+    params["perform"].update(candidates=2, max_tries=1, steps=2, nthread=1)
+    params["evaluate"].update(max_pairs=3, seconds=1.0, diversity_pairs=5, mcap_prompts=1, threads=1)
+    params["evaluator"].update(steps=2, batch_size=4, warmup_steps=1, min_frames=20, ckpt_every=2, log_every=2,
+                               eval_repeats=1, dvclive=False)
+    params["evaluator"]["model"].update(d_model=32, n_layers=1, n_heads=2, ff_dim=32, d_emb=16, max_frames=60)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    p = ["--params", str(tmp_path / "params.yaml")]
+    data = ["--motions", str(run_dir / "motions.parquet"), "--difficulty", str(run_dir / "difficulty.parquet"),
+            "--features", str(run_dir / "features")]
+    gmt, ft, gen = tmp_path / "gmt", tmp_path / "gmt_ft", tmp_path / "gen"
+    assert run_stage("train_gmt", *p, *data, "--out", str(gmt), "--metrics", str(tmp_path / "train_gmt.json")) == 0
+    _train(run_dir, gen, 2)
+    ft_args = [*p, "--gmt", str(gmt), "--generator", str(gen), *data, "--out", str(ft), "--metrics",
+               str(tmp_path / "ft.json")]
+    assert run_stage("finetune_gmt", *ft_args) == 0
+    m = json.loads((tmp_path / "ft.json").read_text())
+    assert [r["round"] for r in m["rounds"]] == [0, 1] and m["init_checkpoint"] == "model_1.pt"
+    assert (ft / "policy.pt").is_file() and not (ft / ".policy_tmp.pt").exists()
+    first = (ft / "policy.pt").read_bytes()
+    # "killed" after round 0: the rerun resumes there and ends with the same policy
+    (ft / "checkpoints" / "round_1.pt").unlink()
+    (ft / "policy.pt").unlink()
+    assert run_stage("finetune_gmt", *ft_args) == 0
+    assert json.loads((tmp_path / "ft.json").read_text()) == m
+    import torch
+
+    a = torch.load(ft / "policy.pt", weights_only=True)
+    b = torch.load(__import__("io").BytesIO(first), weights_only=True)
+    sd = "actor_state_dict"
+    assert all(torch.equal(a[sd][k], b[sd][k]) for k in a[sd])
+    assert run_stage("train_evaluator", *p, "--motions", str(run_dir / "motions.parquet"), "--features",
+                     str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")) == 0
+    out = tmp_path / "report"
+    assert run_stage("evaluate", *p, "--evaluator", str(tmp_path / "ev" / "evaluator.pt"), "--generator", str(gen),
+                     "--policy", str(gmt / "policy.pt"), "--finetuned", str(ft / "policy.pt"), *data, "--tracking",
+                     str(tmp_path / "none.md"), "--rollouts", str(out / "roll"), "--metrics", str(out / "r.json"),
+                     "--report", str(out / "r.md"), "--plots", str(out)) == 0
+    res = json.loads((out / "r.json").read_text())
+    assert set(res["execution"]) == {"gt/trained", "gt/finetuned", "no_prefix/trained", "no_prefix/finetuned",
+                                     "ours", "ours_ft"}
+    assert res["protocol"]["pairs"] == 3 and set(res["generation"]) == {"gt", "ours", "ours_ft"}
+    for row in res["execution"].values():
+        assert 0.0 <= row["overall"]["executed"] <= 1.0 and row["overall"]["pairs"] == 3
+    md = (out / "r.md").read_text()
+    assert "| Ours [Fine-tuned] (fine-tuned GMT) |" in md and "| Ours [Fine-tuned] (executed) |" in md
+    assert (out / "executed_per_level.csv").read_text().startswith("level,method,executed\n")
+    from phygile.gmt.mcap_log import read_schemas
+
+    assert read_schemas(out / "roll" / "finetuned.mcap")["/tf"][0] == "foxglove.FrameTransforms"
+    # the user's command
+    jump = tmp_path / "perf" / "jump"
+    rc = main([*p, "perform", "a person jumps forward", "--seconds", "1.0", "--model", str(gen), "--policy",
+               str(ft / "policy.pt"), "--out", str(jump)])
+    assert rc in (0, 4)  # 4: not executed to the end (a 1-iteration tracker) — still every file is written
+    rec = json.loads(jump.with_suffix(".json").read_text())
+    assert rec["success"] == (rc == 0) and rec["tries"] >= 2 and len(rec["segments"]) >= 1
+    rows = np.loadtxt(jump.with_suffix(".csv"), delimiter=",")
+    assert rows.shape[1] == 36 and len(rows) >= 26 and np.isfinite(rows).all()
+    assert np.load(jump.with_suffix(".npz"))["body_pos_w"].shape[0] == len(rows)
+    assert jump.with_suffix(".mcap").is_file() and (tmp_path / "perf" / "jump_reference.csv").is_file()
+    assert main([*p, "perform", "x", "--model", str(gen), "--policy", str(tmp_path / "nope.pt"), "--out",
+                 str(jump)]) == 2

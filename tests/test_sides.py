@@ -82,3 +82,21 @@ def test_prefix_and_negative_are_mirrored_with_the_prompt(t2m):
                         negative="walks to the right")[0]
     assert np.allclose(right, mirror_features(left), atol=1e-5)
     assert np.allclose(right[:3], prefix, atol=1e-4)  # the known frames come back as given
+
+
+def test_one_prefix_per_prompt(t2m):
+    """Per-prompt prefixes (N, P, 262) and targets (N, 262): each prompt gets its own known frames back, a
+    right-only prompt's mirrored and back; a shared prefix equals the same one given per prompt."""
+    rng = np.random.default_rng(1)
+    pre = rng.normal(size=(3, 4, DIM)).astype(np.float32)
+    tgt = rng.normal(size=(3, DIM)).astype(np.float32)
+    texts = ["a person waves", "a person kicks with the right leg", "a person jumps"]
+    out = t2m.generate(texts, [10, 12, 8], steps=3, seed=2, prefix=pre, target_frame=tgt, batch_size=2)
+    for f, p, t, n in zip(out, pre, tgt, [10, 12, 8], strict=True):
+        assert f.shape == (n, DIM)
+        assert np.allclose(f[:4], p, atol=1e-4) and np.allclose(f[-1], t, atol=1e-4)
+    shared = t2m.generate(texts[:2], 10, steps=3, seed=2, prefix=pre[0])
+    per = t2m.generate(texts[:2], 10, steps=3, seed=2, prefix=np.stack([pre[0], pre[0]]))
+    assert all(np.array_equal(a, b) for a, b in zip(shared, per, strict=True))
+    with pytest.raises(ValueError, match="per prompt"):
+        t2m.generate(texts, 10, steps=2, prefix=pre[:2])

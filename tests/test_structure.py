@@ -119,7 +119,7 @@ def test_check_params_covers_every_section(capsys):
 
     for f in ("params.yaml", "params.paper.yaml"):
         assert main(["check-params", str(ROOT / f)]) == 0
-    assert "15 sections OK" in capsys.readouterr().out
+    assert "18 sections OK" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(("edit", "message"), [
@@ -132,6 +132,10 @@ def test_check_params_covers_every_section(capsys):
     ({"features": {"fps": 0}}, "params features.fps"),
     ({"train_gmt": {"action_origin": "ref"}}, "params train_gmt.action_origin: must be one of"),
     ({"retarget": {"solver": {"iterations": 0}}}, "params retarget.solver.iterations: must be >= 1"),
+    ({"perform": {"terminal": "sit"}}, "params perform.terminal: must be one of"),
+    ({"perform": {"stand_s": 0.1}}, "params perform.stand_s: 0.1 must be >= perform.prefix_s"),
+    ({"finetune_gmt": {"generated_share": 0.95}}, "finetune_gmt.generated_share + finetune_gmt.stand_share"),
+    ({"evaluate": {"secnds": 2}}, "params evaluate.secnds: unknown key (did you mean 'seconds'?)"),
 ])
 def test_check_params_names_the_dotted_key(tmp_path, capsys, edit, message):
     from phygile.cli import main

@@ -33,7 +33,7 @@ import numpy as np
 from phygile.core.rotations import xyzw_to_wxyz
 from phygile.data.errors import FormatError
 from phygile.data.motion import MotionClip
-from phygile.robot.g1 import NUM_DOF
+from phygile.robot.g1 import G1, NUM_DOF
 
 CSV_COLUMNS = 7 + NUM_DOF
 FORMATS = ("mjlab_csv", "mjlab_npz", "gmr_pkl")
@@ -116,6 +116,31 @@ def write_mjlab_csv(path: str | os.PathLike[str], clip: MotionClip) -> None:
     np.savetxt(buf, a, delimiter=",", fmt="%.9g")
     with atomic_path(path) as tmp:
         tmp.write_text(buf.getvalue(), encoding="utf-8")
+
+
+def write_mjlab_npz(path: str | os.PathLike[str], robot: G1, clip: MotionClip) -> None:
+    """mjlab motion ``.npz`` (fps, joint_pos/vel, body_pos/quat/lin_vel/ang_vel_w, body_names) of a clip."""
+    from phygile.core.io import atomic_path
+    from phygile.core.rotations import mat_to_quat
+    from phygile.robot.kinematics import forward_kinematics
+
+    kin = forward_kinematics(robot, clip.qpos)
+    fps = clip.fps
+    body_pos = kin.xpos[:, 1:]
+    body_quat = mat_to_quat(kin.xmat[:, 1:])
+    lin = np.gradient(body_pos, 1.0 / fps, axis=0) if clip.num_frames > 1 else np.zeros_like(body_pos)
+    rel = np.einsum("tbji,tbjk->tbik", kin.xmat[:-1, 1:], kin.xmat[1:, 1:])  # R_t^T R_{t+1}
+    ang_local = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0],
+                          rel[..., 1, 0] - rel[..., 0, 1]], -1) * 0.5 * fps
+    ang = np.einsum("tbij,tbj->tbi", kin.xmat[:-1, 1:], ang_local)
+    ang = np.concatenate([ang, ang[-1:]], axis=0) if len(ang) else np.zeros_like(body_pos)
+    names = np.array([robot.model.body(i).name for i in range(1, robot.model.nbody)])
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, fps=np.array([fps]), joint_pos=clip.dof_pos,
+                     joint_vel=np.gradient(clip.dof_pos, 1.0 / fps, axis=0) if clip.num_frames > 1 else 0 * clip.dof_pos,
+                     body_pos_w=body_pos, body_quat_w=body_quat, body_lin_vel_w=lin, body_ang_vel_w=ang,
+                     body_names=names)
 
 
 # --------------------------------------------------------------------------------------- NPZ

@@ -47,7 +47,8 @@ class TextToMotion:
                  guidance: float = 2.5, steps: int | None = 10, seed: int = 0, batch_size: int = 64,
                  prefix: np.ndarray | None = None, target_frame: np.ndarray | None = None,
                  side_canonical: bool | None = None) -> list[np.ndarray]:
-        """Raw (denormalized) features (T_i, 262) for each prompt. ``prefix``/``target_frame``: raw features.
+        """Raw (denormalized) features (T_i, 262) for each prompt. ``prefix``/``target_frame``: raw features,
+        shared by every prompt ((P, 262) / (262,)) or one per prompt ((N, P, 262) / (N, 262)).
 
         ``side_canonical`` (default: as the model was trained) mirrors right-only prompts, and with them the
         negative prompt, prefix and target frame, then mirrors the generated features back.
@@ -60,6 +61,9 @@ class TextToMotion:
         limit = self.model.cfg.max_frames if self.model.cfg.pos_encoding == "learned" else None
         if limit is not None and max(lens) > limit:
             raise ValueError(f"length {max(lens)} frames exceeds the model's max_frames {limit}")
+        n_texts = len(texts)
+        prefixes = None if prefix is None else self._per_prompt(prefix, 2, n_texts, "prefix")
+        targets = None if target_frame is None else self._per_prompt(target_frame, 1, n_texts, "target_frame")
         out: list[np.ndarray] = []
         gen = torch.Generator().manual_seed(seed)
         for i in range(0, len(texts), batch_size):
@@ -70,19 +74,28 @@ class TextToMotion:
                 ne, nm = self.encode([mirror_text(negative) if f else negative for f in fchunk])
                 neg = (ne, nm)
             kw = {}
-            if prefix is not None:
-                kw["prefix"] = self._known(prefix, fchunk)
-            if target_frame is not None:
-                kw["target_frame"] = self._known(np.asarray(target_frame)[None], fchunk)[:, 0]
+            if prefixes is not None:
+                kw["prefix"] = self._known(prefixes[i : i + batch_size], fchunk)
+            if targets is not None:
+                kw["target_frame"] = self._known(targets[i : i + batch_size, None], fchunk)[:, 0]
             x = self.model.sample(emb, mask, lchunk, steps=steps, guidance=guidance, negative=neg, generator=gen, **kw)
             x = self.stats.denormalize(x.numpy())
             out.extend(mirror_features(x[j, :n]) if f else x[j, :n] for j, (n, f) in enumerate(zip(lchunk, fchunk, strict=True)))
         return out
 
+    @staticmethod
+    def _per_prompt(x: np.ndarray, ndim: int, n: int, name: str) -> np.ndarray:
+        """(N, ...) per-prompt known frames from a shared (...) or per-prompt (N, ...) array."""
+        a = np.asarray(x, np.float32)
+        if a.ndim == ndim:
+            return np.broadcast_to(a, (n, *a.shape))
+        if a.ndim != ndim + 1 or a.shape[0] != n:
+            raise ValueError(f"{name}: shape {a.shape}; want {ndim}-D shared or ({n}, ...) per prompt")
+        return a
+
     def _known(self, frames: np.ndarray, flips: list[bool]) -> torch.Tensor:
-        """Known raw frames (P, 262) → normalized (B, P, 262), mirrored in the rows whose prompt was."""
-        raw = np.asarray(frames, np.float32)
-        rows = [mirror_features(raw) if f else raw for f in flips]
+        """Known raw frames (B, P, 262), one row per prompt → normalized, mirrored in the rows whose prompt was."""
+        rows = [mirror_features(r) if f else r for r, f in zip(np.asarray(frames, np.float32), flips, strict=True)]
         return torch.as_tensor(np.stack([self.stats.normalize(r) for r in rows]).astype(np.float32))
 
     def to_clip(self, robot: G1, feats: np.ndarray, clip_id: str, text: str = "", contact: bool = True

@@ -15,7 +15,8 @@ physics dt 0.005 s × decimation 4):
    limit **and** the end of the reference clip (the MDP's ``motion_ended``); they are reported in
    ``extras["time_outs"]`` so PPO bootstraps them. Envs whose simulation diverged (the backend already
    reset them to a fallback state) are counted, get reward 0 and are done (not a time-out);
-5. done envs are reset by reference state initialization: (clip, frame) from the sampler, the sim put
+5. done envs are reset (unless ``auto_reset=False``: execution of one reference, the caller stops) by
+   reference state initialization: (clip, frame) from the sampler, the sim put
    exactly on that reference state (``ref_to_sim_state`` → ``sim.reset``), push timers restarted;
 6. observations of the new state (policy 616, critic 748, future (5, 65)), as a ``TensorDict``.
 
@@ -56,10 +57,11 @@ class TrackingEnv(VecEnv):
     def __init__(self, robot: G1, motion_lib: MotionLibrary, cfg: GMTConfig, num_envs: int,
                  domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
                  sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
-                 nthread: int = 0, action_origin: str = "default") -> None:
+                 nthread: int = 0, action_origin: str = "default", auto_reset: bool = True) -> None:
         if action_origin not in ACTION_ORIGINS:
             raise ValueError(f"action_origin: one of {ACTION_ORIGINS}, got {action_origin!r}")
         self.action_origin = action_origin
+        self.auto_reset = bool(auto_reset)
         self.robot, self.motion_lib, self.cfg = robot, motion_lib, cfg
         self.num_envs = int(num_envs)
         self.num_actions = NUM_DOF
@@ -129,6 +131,23 @@ class TrackingEnv(VecEnv):
         self.actions[ids] = 0.0
         self.prev_actions[ids] = 0.0
 
+    def set_state(self, env_ids: Tensor, qpos: Tensor, qvel: Tensor, actions: Tensor | None = None) -> TensorDict:
+        """Continue ``env_ids`` from a given simulator state (e.g. where an executed prefix ended) instead of the
+        reference's: qpos (n, 36), qvel (n, 35), last actions (n, 29; default 0). The reference clock is kept
+        (the envs track their clip from its current frame). Returns the new observations."""
+        ids = env_ids.to(self.device).long().reshape(-1)
+        q = torch.as_tensor(qpos, dtype=torch.float64).reshape(-1, 36).cpu().numpy()
+        v = torch.as_tensor(qvel, dtype=torch.float64).reshape(-1, 35).cpu().numpy()
+        self.sim.reset(ids.cpu(), q, v)
+        np_ids = ids.cpu().numpy()
+        self._reset_qpos[np_ids], self._reset_qvel[np_ids] = q, v
+        self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)
+        a = torch.zeros(len(np_ids), NUM_DOF) if actions is None else torch.as_tensor(actions, dtype=torch.float32)
+        self.actions[ids] = a.to(self.device).reshape(-1, NUM_DOF)
+        self.prev_actions[ids] = self.actions[ids]
+        self._obs = self._observe(self.sim.state())
+        return self._obs
+
     def reset(self) -> TensorDict:
         """Reset every env and return the observations."""
         self.reset_envs(torch.arange(self.num_envs, device=self.device))
@@ -191,7 +210,7 @@ class TrackingEnv(VecEnv):
                                   "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
 
         done_ids = dones.nonzero().reshape(-1)
-        if done_ids.numel():
+        if self.auto_reset and done_ids.numel():
             self.reset_envs(done_ids)
             state = self.sim.state()
         self._obs = self._observe(state)

@@ -21,8 +21,8 @@ from phygile.core.io import atomic_path
 from phygile.core.params import ParamsError, bounded, from_params
 from phygile.core.progress import progress as progress_bar
 from phygile.data.errors import FormatError
-from phygile.data.formats import write_mjlab_csv
-from phygile.retarget.clip import CleanupConfig, GateConfig, retarget_clip, write_mjlab_npz
+from phygile.data.formats import write_mjlab_csv, write_mjlab_npz
+from phygile.retarget.clip import CleanupConfig, GateConfig, retarget_clip
 from phygile.retarget.human import HUMAN_FORMATS, read_human
 from phygile.retarget.joint_map import JointMap, load_joint_map
 from phygile.retarget.solver import Retargeter, SolverConfig
