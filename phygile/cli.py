@@ -41,6 +41,24 @@ def _select_gl(cmd: str) -> int:
     return 0
 
 
+def _render_clip(cmd: str, robot, clip, text: str, paths: list[str]) -> int:
+    """Render ``clip`` with its caption to every path (GIF and MP4 from the same frames); 3 when GL is missing."""
+    from phygile.robot.render import RenderUnavailable, render_frames, write_animation
+    from phygile.viz.sheet import draw_caption
+
+    try:
+        every = max(1, round(clip.fps / 25))
+        frames = [draw_caption(f, f"“{text}”", f"t {k * every / clip.fps:5.2f} s")
+                  for k, f in enumerate(render_frames(robot, clip.qpos, every=every, fps=clip.fps))]
+        for path in paths:
+            write_animation(frames, path, clip.fps / every)
+    except RenderUnavailable as e:
+        print(f"{cmd}: cannot render: {e}", file=sys.stderr)
+        return 3
+    print(f"{cmd}: rendered -> {', '.join(paths)}")
+    return 0
+
+
 def cmd_generate(args: argparse.Namespace) -> int:
     if args.render and (rc := _select_gl("generate")):
         return rc
@@ -64,19 +82,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
             np.savez(f, features=feats.astype(np.float32), fps=np.float64(t2m.fps), text=np.str_(args.text))
     print(f"generate: {out.num_frames} frames at {args.fps:g} fps -> {args.out} (+ .npz features)")
     if args.render:
-        from phygile.robot.render import RenderUnavailable, render_frames, write_animation
-        from phygile.viz.sheet import draw_caption
-
-        try:
-            every = max(1, round(args.fps / 25))
-            frames = [draw_caption(f, f"“{args.text}”", f"t {k * every / args.fps:5.2f} s")
-                      for k, f in enumerate(render_frames(robot, out.qpos, every=every, fps=args.fps))]
-            for path in args.render:  # GIF and MP4 from the same frames
-                write_animation(frames, path, args.fps / every)
-        except RenderUnavailable as e:
-            print(f"generate: cannot render: {e}", file=sys.stderr)
-            return 3
-        print(f"generate: rendered -> {', '.join(args.render)}")
+        return _render_clip("generate", robot, out, args.text, args.render)
     return 0
 
 
@@ -201,21 +207,8 @@ def cmd_perform(args: argparse.Namespace) -> int:
     if res.failure:
         print(f"perform: {res.failure}", file=sys.stderr)
     print(f"perform: -> {out.with_suffix('.csv')} (+ .npz, .mcap, .json, {out.name}_reference.csv)")
-    if args.render:
-        from phygile.robot.render import RenderUnavailable, render_frames, write_animation
-        from phygile.viz.sheet import draw_caption
-
-        try:
-            every = max(1, round(clip.fps / 25))
-            frames = [draw_caption(f, f"“{args.text}”", f"t {k * every / clip.fps:5.2f} s")
-                      for k, f in enumerate(render_frames(robot, clip.qpos, every=every, fps=clip.fps))]
-            for path in args.render:
-                write_animation(frames, path, clip.fps / every)
-        except RenderUnavailable as e:
-            print(f"perform: cannot render: {e}", file=sys.stderr)
-            return 3
-        print(f"perform: rendered -> {', '.join(args.render)}")
-
+    if args.render and (rc := _render_clip("perform", robot, clip, args.text, args.render)):
+        return rc
     return 0 if res.success else 4
 
 

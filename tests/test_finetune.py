@@ -172,3 +172,13 @@ def test_execution_in_mujoco_from_a_given_state(robot, tmp_path):
     cut = run.truncate(5)
     assert cut.steps == 5 and cut.success and len(cut.mpjpe_steps) == 5
     np.testing.assert_allclose(cut.end_state.qpos, run.qpos[5])
+
+
+@pytest.mark.parametrize(("seconds", "segments"), [(2.983, [50, 50, 49]), (0.01, [1]), (1.0, [50])])
+def test_lengths_off_the_control_grid_end(robot, seconds, segments):
+    """A requested length that is not a whole number of segments (or of control steps) ends: the last segment
+    is what is left in 50 Hz steps (at least one), so the loop cannot stall on a remainder shorter than a step."""
+    gen, tr = FakeGen(robot), ScriptedTracker(robot)
+    (res,) = perform(gen, tr, ["x"], seconds, PerformConfig(candidates=1, max_tries=1))
+    assert res.success and [round(s.seconds * 50) for s in res.segments] == segments
+    assert res.executed.num_frames == 26 + sum(segments) and tr.calls == 1 + len(segments)

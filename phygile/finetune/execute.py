@@ -131,7 +131,15 @@ class Tracker:
             return []
         if starts is not None and len(starts) != len(clips):
             raise ValueError(f"{len(starts)} start states for {len(clips)} clips")
-        torch.set_num_threads(self.torch_threads)
+        threads = torch.get_num_threads()  # the generator's, restored below
+        torch.set_num_threads(self.torch_threads)  # MuJoCo's batch threads need the cores while it steps
+        try:
+            return self._execute(clips, starts, record_bodies, seed)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _execute(self, clips: list[MotionClip], starts: list[SimStart | None] | None, record_bodies: bool,
+                 seed: int) -> list[Execution]:
         lib = MotionLibrary(self.robot, clips, fps=self.gmt_cfg.motion.fps)
         term = replace(self.gmt_cfg.terminations, episode_length_s=float(lib.durations.max()) + 1.0)
         cfg = replace(self.gmt_cfg, obs=replace(self.gmt_cfg.obs, noise=False), terminations=term)

@@ -194,6 +194,7 @@ class _Prompt:
     state: SimStart
     executions: list[Execution]
     segments: list[Segment] = field(default_factory=list)
+    steps_left: int = 0  # control steps still to execute
     done_s: float = 0.0
     tries: int = 0  # rounds used on the current segment
     best: tuple[float, int] = (np.inf, 0)  # best rejected MPJPE, falls on the current segment
@@ -222,18 +223,19 @@ def perform(gen: TextToMotion, tracker: Tracker, texts: Sequence[str], seconds: 
             raise RuntimeError(f"{tracker.path}: the tracker cannot hold the standing pose for {cfg.stand_s} s "
                                f"({stand.end}); train it longer (stage train_gmt)")
         starts = [stand] * len(texts)
-    prompts = [_Prompt(t, s, [st.qpos], [st.ref_qpos], st.end_state, [st]) for t, s, st in
-               zip(texts, secs, starts, strict=True)]
+    fps_exec = tracker.gmt_cfg.motion.fps
+    prompts = [_Prompt(t, s, [st.qpos], [st.ref_qpos], st.end_state, [st], steps_left=max(1, round(s * fps_exec)))
+               for t, s, st in zip(texts, secs, starts, strict=True)]
     p_frames = max(2, round(cfg.prefix_s * gen.fps) + 1)
     stand_feat = extract_features(robot, resample(tracker.standing(0.2), gen.fps), fcfg)[-1]
     round_no = 0
     while active := [p for p in prompts if not p.finished]:
-        clips, meta, keep_s = _generate_round(gen, active, p_frames, stand_feat, cfg, fcfg, round_no, robot)
+        clips, meta, keep = _generate_round(gen, active, p_frames, stand_feat, cfg, fcfg, round_no, robot, fps_exec)
         starts_ = [active[k].state for k, _ in meta]
         runs = tracker.execute(clips, starts_, seed=cfg.seed + round_no)
         for k, p in enumerate(active):
             mine = [(r, clips[j]) for j, ((kk, _), r) in enumerate(zip(meta, runs, strict=True)) if kk == k]
-            _select(p, mine, round(keep_s[k] * tracker.gmt_cfg.motion.fps), cfg)
+            _select(p, mine, keep[k], cfg)
         round_no += 1
     fps = tracker.gmt_cfg.motion.fps
     out = []
@@ -250,23 +252,25 @@ def perform(gen: TextToMotion, tracker: Tracker, texts: Sequence[str], seconds: 
 
 
 def _generate_round(gen: TextToMotion, active: list[_Prompt], p_frames: int, stand_feat: np.ndarray,
-                    cfg: PerformConfig, fcfg: FeatureConfig, round_no: int, robot: G1
-                    ) -> tuple[list[MotionClip], list[tuple[int, int]], list[float]]:
+                    cfg: PerformConfig, fcfg: FeatureConfig, round_no: int, robot: G1, fps_exec: float
+                    ) -> tuple[list[MotionClip], list[tuple[int, int]], list[int]]:
     """Candidate continuations of every active prompt as world-frame reference clips (junction frame first)."""
-    fps_exec = active[0].executions[0].fps
     groups: dict[bool, list[int]] = {True: [], False: []}
-    prefixes, anchors, ends, seg_frames, keep_s = [], [], [], [], []
+    prefixes, anchors, ends, seg_frames, keep = [], [], [], [], []
+    seg_steps = max(1, round(cfg.segment_s * fps_exec))
     for k, p in enumerate(active):
         hist = np.concatenate([p.history[0], *[h[1:] for h in p.history[1:]]])
         win = tail_window(hist, fps_exec, gen.fps, p_frames)
         anchors.append(win[0])
         ends.append(hist[-1])
         prefixes.append(extract_features(robot, _qpos_clip(win, gen.fps), fcfg))
-        left = p.seconds - p.done_s
-        seg = min(cfg.segment_s, left)
-        last = left <= cfg.segment_s + 1e-9  # the final segment: no look-ahead past the requested end
-        seg_frames.append(max(1, round((seg if last else seg + cfg.lookahead_s) * gen.fps)))
-        keep_s.append(seg)
+        # the segment in control steps (≥ 1, so every accepted segment moves the prompt on); the generated window
+        # covers it at the generator's rate, plus the look-ahead except on the final segment
+        n = min(seg_steps, p.steps_left)
+        last = p.steps_left <= seg_steps
+        frames = int(np.ceil(n * gen.fps / fps_exec - 1e-9)) + (0 if last else round(cfg.lookahead_s * gen.fps))
+        seg_frames.append(max(1, frames))
+        keep.append(n)
         groups[cfg.terminal == "stand" and last].append(k)
     clips: list[MotionClip] = []
     meta: list[tuple[int, int]] = []
@@ -287,7 +291,7 @@ def _generate_round(gen: TextToMotion, active: list[_Prompt], p_frames: int, sta
                                     cfg.smooth_s * gen.fps, cfg.blend_s * gen.fps, robot)
             clips.append(_qpos_clip(q, gen.fps, f"r{round_no}p{k}c{j % cfg.candidates}"))
             meta.append((k, j % cfg.candidates))
-    return clips, meta, keep_s
+    return clips, meta, keep
 
 
 def _select(p: _Prompt, runs: list[tuple[Execution, MotionClip]], keep: int, cfg: PerformConfig) -> None:
@@ -307,8 +311,11 @@ def _select(p: _Prompt, runs: list[tuple[Execution, MotionClip]], keep: int, cfg
         p.segments.append(Segment(len(p.segments), p.tries * len(runs), True, run.mpjpe,
                                   p.best[1] + fell, seg_s))
         p.done_s += seg_s
+        p.steps_left -= run.steps
         p.tries, p.best, p.best_clip = 0, (np.inf, 0), None
-        if p.done_s >= p.seconds - 1e-6:
+        if run.steps == 0:  # cannot happen for a completed window of ≥ 1 step; never loop on it
+            p.failure = f"segment {len(p.segments) - 1}: the accepted continuation executed no step"
+        if p.steps_left <= 0 or run.steps == 0:
             p.finished = True
         return
     j = int(np.argmin([r.mpjpe if r.steps else np.inf for r, _ in runs]))
