@@ -200,10 +200,11 @@ def cmd_perform(args: argparse.Namespace) -> int:
     write_json(out.with_suffix(".json"), {**res.record(), "params": cfg.__dict__})
     wall = time.perf_counter() - t0
     rec = res.record()
-    print(f"perform: \"{args.text}\" {'EXECUTED' if res.success else 'NOT EXECUTED'}: {rec['executed_s']:.2f} s "
-          f"executed of {0.0 if not res.executions else res.executions[0].steps / clip.fps:.2f} s standing + "
-          f"{args.seconds:g} s asked; MPJPE {1000 * rec['mpjpe_m']:.0f} mm; {res.tries} candidates simulated "
-          f"in {len(res.segments)} segments; {wall:.1f} s wall")
+    start_s = res.executions[0].steps / clip.fps if res.executions else 0.0
+    print(f"perform: \"{args.text}\" {'EXECUTED' if res.success else 'NOT EXECUTED'}: "
+          f"{rec['generated_executed_s']:.2f} of {args.seconds:g} s executed (after a {start_s:.2f} s standing start); "
+          f"MPJPE {1000 * rec['mpjpe_m']:.0f} mm; {res.tries} candidates simulated in {len(res.segments)} segments; "
+          f"{wall:.1f} s wall")
     if res.failure:
         print(f"perform: {res.failure}", file=sys.stderr)
     print(f"perform: -> {out.with_suffix('.csv')} (+ .npz, .mcap, .json, {out.name}_reference.csv)")

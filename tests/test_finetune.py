@@ -122,6 +122,7 @@ def test_prefix_grows_by_the_executed_segment(robot):
     last = [c for c in gen.calls if c["target"]]  # the last segments ask for the standing pose
     assert last[0]["lengths"] == [16 + 30] * 3 and last[-1]["lengths"] == [16 + 15] * 3
     assert a.mpjpe == pytest.approx(0.05) and a.tries == 9
+    assert a.generated_executed_s == pytest.approx(2.5) and a.record()["executed_s"] == pytest.approx(3.0)
 
 
 def test_a_failing_tracker_gives_a_failure_record_not_a_loop(robot):

@@ -172,7 +172,7 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
         performances[name] = res
         row = "ours" if name == "trained" else "ours_ft"
         execution[row] = execution_row(pairs, [p.success for p in res],
-                                       [p.record()["executed_s"] for p in res], [p.mpjpe for p in res],
+                                       [p.generated_executed_s for p in res], [p.mpjpe for p in res],
                                        [float(p.tries) for p in res])
         bar.update(1)
     # generation table on the same pairs

@@ -118,6 +118,11 @@ class Performance:
         return not self.failure
 
     @property
+    def generated_executed_s(self) -> float:
+        """Seconds of generated motion executed (after the standing start or the given start)."""
+        return sum(e.steps for e in self.executions[1:]) / self.executed.fps
+
+    @property
     def tries(self) -> int:
         return sum(s.tries for s in self.segments)
 
@@ -129,7 +134,8 @@ class Performance:
 
     def record(self) -> dict[str, Any]:
         return {"text": self.text, "success": self.success, "failure": self.failure, "seconds": self.seconds,
-                "executed_s": (self.executed.num_frames - 1) / self.executed.fps, "mpjpe_m": self.mpjpe,
+                "executed_s": (self.executed.num_frames - 1) / self.executed.fps,  # the standing start included
+                "generated_executed_s": self.generated_executed_s, "mpjpe_m": self.mpjpe,
                 "tries": self.tries, "segments": [s.__dict__ for s in self.segments]}
 
 
@@ -326,6 +332,7 @@ def _select(p: _Prompt, runs: list[tuple[Execution, MotionClip]], keep: int, cfg
     if p.tries >= cfg.max_tries:
         n = p.tries * len(runs)
         p.segments.append(Segment(len(p.segments), n, False, float(best), p.best[1], 0.0))
-        p.failure = (f"segment {len(p.segments) - 1} (t = {p.done_s:.2f} s): all {n} candidates rejected "
-                     f"(best MPJPE {best:.3f} m > {cfg.tolerance_m} m or fell; {p.best[1]} of {n} fell)")
+        p.failure = (f"segment {len(p.segments) - 1} (t = {p.done_s:.2f} s): all {n} candidates rejected: "
+                     f"{p.best[1]} of {n} fell, the others over the {cfg.tolerance_m} m MPJPE tolerance "
+                     f"(lowest MPJPE {best:.3f} m)")
         p.finished = True

@@ -33,7 +33,7 @@ def write_performances(path: str | Path, robot: G1, runs: list[Performance]) -> 
             t0 += n / (p.executions[0].fps if p.executions else 50.0)
             rec = p.record()
             w.write_episode(t0, {"success": float(rec["success"]), "mpjpe_m": rec["mpjpe_m"],
-                                 "tries": float(rec["tries"]), "executed_s": rec["executed_s"],
+                                 "tries": float(rec["tries"]), "executed_s": rec["generated_executed_s"],
                                  "prompt_index": float(k)}, env_id=k)
             t0 += 1.0
 
