@@ -64,6 +64,8 @@ from phygile.robot.g1 import G1
 from phygile.sim.randomization import DomainRandConfig
 
 log = logging.getLogger(__name__)
+#: part of the run signature: 2 = runs seeded with ``finetune_gmt.seed`` (round checkpoints of format 1 are set aside)
+RESUME_FORMAT = 2
 
 
 @dataclass
@@ -148,6 +150,7 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
                            action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin)
 
+    torch.manual_seed(cfg.seed)  # PPO's action sampling and minibatch order (a resumed run restores the state)
     lib0, w0 = library([])
     env = make_env(lib0, w0, cfg.seed)
     quiet = contextlib.redirect_stdout(io.StringIO()) if train_cfg.quiet else contextlib.nullcontext()
@@ -171,7 +174,7 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
                                  {"init": content_digest(init_path.read_bytes()),
                                   "generator": content_digest(*(f.read_bytes() for f in
                                                                 sorted(Path(generator_dir).glob("*")) if f.is_file())),
-                                  "train": ids, "captions": captions})
+                                  "train": ids, "captions": captions, "resume_format": RESUME_FORMAT})
     start, history = _resume(ckpt_dir, signature, runner)
     MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
     MetricsWriter.resume = start > 0
