@@ -303,6 +303,11 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
     b = torch.load(__import__("io").BytesIO(first), weights_only=True)
     sd = "actor_state_dict"
     assert all(torch.equal(a[sd][k], b[sd][k]) for k in a[sd])
+    # seeded: a second run from scratch elsewhere writes the same policy (dvc.lock reproduces from a clean clone)
+    other = [x if x != str(ft) else str(tmp_path / "gmt_ft2") for x in ft_args]
+    assert run_stage("finetune_gmt", *other) == 0
+    c = torch.load(tmp_path / "gmt_ft2" / "policy.pt", weights_only=True)
+    assert all(torch.equal(a[sd][k], c[sd][k]) for k in a[sd])
     assert run_stage("train_evaluator", *p, "--motions", str(run_dir / "motions.parquet"), "--features",
                      str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")) == 0
     out = tmp_path / "report"
