@@ -27,7 +27,7 @@ import json
 import logging
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -137,7 +137,6 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     train_clips = read_motions(motions, ids)
     stand = standing_clip(robot, cfg.stand_s, gmt_cfg.motion.fps, gmt_cfg.default_dof(robot))
     action_scale = resolve_action_scale(train_cfg.action_scale, robot)
-    tcfg = train_cfg if cfg.learning_rate is None else _with_lr(train_cfg, cfg.learning_rate)
 
     def library(generated: list[MotionClip]) -> tuple[MotionLibrary, torch.Tensor]:
         clips = [*train_clips, *generated, stand]
@@ -157,13 +156,13 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     # rsl-rl logs (dvclive curves through MetricsWriter) only with a log folder, and saves its own model files
     # there: a scratch folder, removed at the end (the round checkpoints are the real ones)
     scratch = tempfile.TemporaryDirectory(prefix=".ppo-", dir=out)
-    rc = {**runner_config(tcfg), "save_interval": 10**9}
+    rc = {**runner_config(train_cfg), "save_interval": 10**9}
     with quiet:
         runner = ResumableRunner(env, rc, log_dir=scratch.name, device=train_cfg.device,
                                  update_threads=train_cfg.update_threads)
     runner.logger.git_status_repos = []
     runner.alg.load(init, None, strict=True)
-    if cfg.learning_rate is not None:
+    if cfg.learning_rate is not None:  # after the load, which restores the trained run's optimizer state
         for g in runner.alg.optimizer.param_groups:
             g["lr"] = cfg.learning_rate
         runner.alg.learning_rate = cfg.learning_rate
@@ -186,10 +185,10 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     draws = [rng_draws.permutation(len(captions))[: cfg.prompts] for _ in range(cfg.rounds)]
     try:
         for r in range(start, cfg.rounds):
-            tracker = Tracker(robot, _policy_file(out, runner, tcfg, action_scale, train_cfg), gmt_cfg,
+            tracker = Tracker(robot, _policy_file(Path(scratch.name), runner, action_scale, train_cfg), gmt_cfg,
                               nthread=perform_cfg.nthread)
             texts = [captions[i] for i in draws[r]]
-            res = perform(gen, tracker, texts, cfg.seconds, _seeded(perform_cfg, cfg.seed * 1000 + r))
+            res = perform(gen, tracker, texts, cfg.seconds, replace(perform_cfg, seed=cfg.seed * 1000 + r))
             generated = [p.training_reference() for p in res]
             generated = [MotionClip(f"ft{r}_{k}", c.fps, c.root_pos, c.root_quat, c.dof_pos, c.source)
                          for k, c in enumerate(generated) if c.num_frames >= 2]
@@ -222,28 +221,14 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
                 cfg.rounds * cfg.iterations, action_scale,
                 extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": train_cfg.action_origin,
                        "finetuned_from": str(init_path)})
-    (out / ".policy_tmp.pt").unlink(missing_ok=True)
     return {"rounds": history, "init_checkpoint": init_path.name, "captions": len(captions),
             "prompts_per_round": cfg.prompts, "iterations_per_round": cfg.iterations,
             "run_time_s": time.perf_counter() - t0}
 
 
-def _with_lr(cfg: GMTTrainConfig, lr: float) -> GMTTrainConfig:
-    from dataclasses import replace
-
-    return replace(cfg, learning_rate=lr)
-
-
-def _seeded(cfg: PerformConfig, seed: int) -> PerformConfig:
-    from dataclasses import replace
-
-    return replace(cfg, seed=seed)
-
-
-def _policy_file(out: Path, runner: ResumableRunner, tcfg: GMTTrainConfig, action_scale: Any,
-                 train_cfg: GMTTrainConfig) -> Path:
+def _policy_file(folder: Path, runner: ResumableRunner, action_scale: Any, train_cfg: GMTTrainConfig) -> Path:
     """The runner's current actor as a policy file the rollout :class:`Tracker` loads (scratch, not an output)."""
-    path = out / ".policy_tmp.pt"
+    path = folder / "rollout_policy.pt"
     save_policy(path, runner.alg.get_policy(), train_cfg, runner.env.get_observations(), 0, action_scale,
                 extra={"action_origin": train_cfg.action_origin})
     return path
