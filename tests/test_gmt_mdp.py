@@ -454,3 +454,20 @@ def test_termination_thresholds_are_strict(lib, cfg, idx) -> None:
             rp[:, body, 2], bp[:, body, 2] = 0.5, 0.5 + off
             terminated, _, reasons = compute_terminations(replace(s, body_pos=bp), replace(ref, body_pos=rp), idx, tc)
             assert reasons[reason].tolist() == terminated.tolist() == [fails] * 4, (reason, off)
+
+
+def test_group_shares_are_exact_whatever_the_clip_lengths(lib) -> None:
+    """Two clips of different lengths in two groups: each group is drawn with its share, not ∝ its duration."""
+    assert int(lib.lengths[0]) != int(lib.lengths[1])
+    for by_duration in (True, False):
+        s = UniformSampler(lib, by_duration=by_duration)
+        s.set_group_shares([0, 1], (0.8, 0.2))
+        torch.testing.assert_close(s.probs, torch.tensor([0.8, 0.2], dtype=torch.float64))
+    s.set_group_shares([1, 1], (0.8, 0.2))  # group 0 empty: its share goes to the others
+    assert float(s.probs.sum()) == pytest.approx(1.0)
+    s.set_group_shares([0, 1], (1.0, 0.0))  # a zero share excludes its group
+    assert float(s.probs[1]) == 0.0
+    with pytest.raises(ValueError, match="one entry per clip"):
+        s.set_group_shares([0], (1.0,))
+    with pytest.raises(ValueError, match="positive share"):
+        s.set_group_shares([1, 1], (1.0, 0.0))

@@ -188,3 +188,21 @@ def test_truncated_policy_file_names_the_path(robot, tmp_path):
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ValueError, match=rf"{path.name}: cannot read the policy file"):
         load_policy(path)
+
+
+def test_stand_share_adds_the_standing_reference_to_training_only(robot, train_files, tmp_path):  # noqa: F811
+    from phygile.gmt import GMTConfig
+    from phygile.gmt.motion_lib import standing_clip
+
+    motions, difficulty, features = train_files
+    run = replace(RUN, iterations=1, eval_steps=2)
+    plain = train_gmt(run, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / "a",
+                      features_dir=features)
+    stand = train_gmt(replace(run, stand_share=0.5, stand_s=2.0), GMTConfig(), DomainRandConfig(), robot, motions,
+                      difficulty, tmp_path / "b", features_dir=features)
+    assert stand["num_clips"] == plain["num_clips"] + 1
+    assert plain["baseline"] == stand["baseline"]  # the evaluation draws from the train clips only
+    c = standing_clip(robot, 2.0, 50.0, GMTConfig().default_dof(robot))
+    assert c.num_frames == 101 and float(abs(c.dof_pos - c.dof_pos[0]).max()) == 0.0
+    with pytest.raises(ParamsError, match=r"train_gmt\.stand_share"):
+        GMTTrainConfig.from_params({"stand_share": 1.0})

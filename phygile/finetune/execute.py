@@ -22,7 +22,7 @@ import torch
 from phygile.data.motion import MotionClip
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
-from phygile.gmt.motion_lib import MotionLibrary, SequentialSampler
+from phygile.gmt.motion_lib import MotionLibrary, SequentialSampler, standing_clip
 from phygile.gmt.policy import load_policy
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
@@ -89,20 +89,6 @@ class Execution:
         q = self.qpos
         return MotionClip(clip_id, self.fps, q[:, :3].copy(), q[:, 3:7].copy(), q[:, 7:].copy(),
                           source="phygile execute", captions=[Caption(text)] if text else [])
-
-
-def standing_clip(robot: G1, seconds: float, fps: float = 50.0, dof: np.ndarray | None = None) -> MotionClip:
-    """A standing pose held for ``seconds`` at the origin, heading 0: joint angles ``dof`` (default: the robot's
-    'stand' keyframe; the tracker's q_default is :meth:`GMTConfig.default_dof`), the pelvis at the height where
-    the lowest collision geom touches the floor."""
-    from phygile.robot.floor import lowest_point
-    from phygile.robot.kinematics import forward_kinematics
-
-    n = max(2, round(seconds * fps) + 1)
-    q = np.concatenate([[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0], robot.default_dof if dof is None else dof])
-    q[2] -= float(lowest_point(robot, forward_kinematics(robot, q[None], with_geoms=True))[0])
-    return MotionClip("stand", fps, np.tile(q[:3], (n, 1)), np.tile(q[3:7], (n, 1)), np.tile(q[7:], (n, 1)),
-                      source="phygile stand")
 
 
 class Tracker:

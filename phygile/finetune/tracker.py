@@ -40,12 +40,12 @@ from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.motion import MotionClip, read_captions_only, read_motions
 from phygile.features.dataset import load_split
-from phygile.finetune.execute import Tracker, standing_clip
+from phygile.finetune.execute import Tracker
 from phygile.finetune.horizon import PerformConfig, perform
 from phygile.gen.inference import TextToMotion
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
-from phygile.gmt.motion_lib import MotionLibrary, UniformSampler
+from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
 from phygile.gmt.train import (
     GMTTrainConfig,
     MetricsWriter,
@@ -65,7 +65,7 @@ from phygile.sim.randomization import DomainRandConfig
 
 log = logging.getLogger(__name__)
 #: part of the run signature: 2 = runs seeded with ``finetune_gmt.seed`` (round checkpoints of format 1 are set aside)
-RESUME_FORMAT = 2
+RESUME_FORMAT = 3  # 3: exact group shares (UniformSampler.set_group_shares)
 
 
 @dataclass
@@ -100,20 +100,6 @@ def train_captions(motions: str | Path, features_dir: str | Path) -> list[str]:
                    if c.whole_clip and c.text.strip()})
 
 
-def group_weights(groups: list[int], shares: tuple[float, float, float]) -> torch.Tensor:
-    """Per-clip weights giving each group (0 train, 1 generated, 2 stand) its sampling share (clip ∝ duration
-    inside a group is the sampler's part; an empty group's share goes to the others)."""
-    g = np.asarray(groups)
-    present = [k for k in range(3) if (g == k).any()]
-    total = sum(shares[k] for k in present) or 1.0
-    w = np.zeros(len(g))
-    for k in present:
-        w[g == k] = shares[k] / total / (g == k).sum()
-    if not (w > 0).any():
-        w[:] = 1.0
-    return torch.as_tensor(w, dtype=torch.float64)
-
-
 def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
                  perform_cfg: PerformConfig, robot: G1, gmt_dir: str | Path, generator_dir: str | Path,
                  motions: str | Path, difficulty: str | Path, features_dir: str | Path, out_dir: str | Path,
@@ -138,20 +124,21 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     stand = standing_clip(robot, cfg.stand_s, gmt_cfg.motion.fps, gmt_cfg.default_dof(robot))
     action_scale = resolve_action_scale(train_cfg.action_scale, robot)
 
-    def library(generated: list[MotionClip]) -> tuple[MotionLibrary, torch.Tensor]:
-        clips = [*train_clips, *generated, stand]
-        groups = [0] * len(train_clips) + [1] * len(generated) + [2]
-        share = (1.0 - cfg.generated_share - cfg.stand_share, cfg.generated_share, cfg.stand_share)
-        return MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps), group_weights(groups, share)
+    shares = (1.0 - cfg.generated_share - cfg.stand_share, cfg.generated_share, cfg.stand_share)
 
-    def make_env(lib: MotionLibrary, weights: torch.Tensor, seed: int) -> TrackingEnv:
-        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration, weights)
+    def library(generated: list[MotionClip]) -> tuple[MotionLibrary, list[int]]:
+        clips = [*train_clips, *generated, stand]
+        return MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps), [0] * len(train_clips) + [1] * len(generated) + [2]
+
+    def make_env(lib: MotionLibrary, groups: list[int], seed: int) -> TrackingEnv:
+        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration)
+        sampler.set_group_shares(groups, shares)
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
                            action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin)
 
     torch.manual_seed(cfg.seed)  # PPO's action sampling and minibatch order (a resumed run restores the state)
-    lib0, w0 = library([])
-    env = make_env(lib0, w0, cfg.seed)
+    lib0, groups0 = library([])
+    env = make_env(lib0, groups0, cfg.seed)
     quiet = contextlib.redirect_stdout(io.StringIO()) if train_cfg.quiet else contextlib.nullcontext()
     # rsl-rl logs (dvclive curves through MetricsWriter) only with a log folder, and saves its own model files
     # there: a scratch folder, removed at the end (the round checkpoints are the real ones)
@@ -192,8 +179,8 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
             generated = [p.training_reference() for p in res]
             generated = [MotionClip(f"ft{r}_{k}", c.fps, c.root_pos, c.root_quat, c.dof_pos, c.source)
                          for k, c in enumerate(generated) if c.num_frames >= 2]
-            lib, w = library(generated)
-            env = make_env(lib, w, cfg.seed + 1 + r)
+            lib, groups = library(generated)
+            env = make_env(lib, groups, cfg.seed + 1 + r)
             runner.env = env
             restart_episodes(runner)
             runner.current_learning_iteration = r * cfg.iterations

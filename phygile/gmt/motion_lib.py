@@ -27,7 +27,7 @@ from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip
 from phygile.gmt.math import quat_rotate_inv
 from phygile.robot.g1 import G1
-from phygile.robot.kinematics import forward_kinematics
+from phygile.robot.kinematics import forward_kinematics, lowest_point
 from phygile.sim.state import SimState
 
 
@@ -184,10 +184,28 @@ class UniformSampler:
             raise ValueError(f"weights must be ({self.weights.numel()},), ≥ 0, not all zero")
         self.weights = w
 
+    def set_group_shares(self, groups: Sequence[int], shares: Sequence[float]) -> None:
+        """Per-clip weights so that clips of group ``g`` are drawn with probability ``shares[g]`` in all (clip ∝
+        duration, or uniform, inside a group, as the sampler draws); an empty group's share goes to the others."""
+        g = torch.as_tensor(list(groups), dtype=torch.long, device=self.lengths.device)
+        if g.shape != self.weights.shape:
+            raise ValueError(f"groups must have one entry per clip ({self.weights.numel()}), got {g.numel()}")
+        base = self._base()
+        present = [k for k in range(len(shares)) if bool((g == k).any()) and shares[k] > 0]
+        if not present:
+            raise ValueError(f"no clip in a group with a positive share (shares {list(shares)})")
+        total = sum(shares[k] for k in present)
+        w = torch.zeros_like(self.weights)
+        for k in present:
+            w[g == k] = shares[k] / total / base[g == k].sum()
+        self.set_weights(w)
+
+    def _base(self) -> torch.Tensor:
+        return (self.lengths - 1).clamp_min(1).to(torch.float64) if self.by_duration else torch.ones_like(self.weights)
+
     @property
     def probs(self) -> torch.Tensor:
-        base = (self.lengths - 1).clamp_min(1).to(torch.float64) if self.by_duration else torch.ones_like(self.weights)
-        p = base * self.weights
+        p = self._base() * self.weights
         return p / p.sum()
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -215,3 +233,14 @@ class SequentialSampler:
         self._next = (self._next + n) % self.order.numel()
         clip = self.order[k]
         return clip, torch.zeros_like(clip)
+
+
+def standing_clip(robot: G1, seconds: float, fps: float = 50.0, dof: np.ndarray | None = None) -> MotionClip:
+    """A standing pose held for ``seconds`` at the origin, heading 0: joint angles ``dof`` (default: the robot's
+    'stand' keyframe; the tracker's q_default is :meth:`GMTConfig.default_dof`), the pelvis at the height where
+    the lowest collision geom touches the floor."""
+    n = max(2, round(seconds * fps) + 1)
+    q = np.concatenate([[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0], robot.default_dof if dof is None else dof])
+    q[2] -= float(lowest_point(robot, forward_kinematics(robot, q[None], with_geoms=True))[0])
+    return MotionClip("stand", fps, np.tile(q[:3], (n, 1)), np.tile(q[3:7], (n, 1)), np.tile(q[7:], (n, 1)),
+                      source="phygile stand")

@@ -53,7 +53,7 @@ from phygile.data.mirror import mirror_clip
 from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
-from phygile.gmt.motion_lib import MotionLibrary
+from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
 from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
@@ -82,6 +82,9 @@ class GMTTrainConfig:
     include_unlabeled: bool = False  # also train on captionless clips (real mocap; paper, Stage II)
     mirror_clips: bool = False  # add every train clip's left-right mirror (phygile.data.mirror) to the library
     max_clips: int | None = bounded(None, ge=1)  # first N matching clips (None: all)
+    # share of episodes that track a standing reference (q_default held for stand_s seconds) instead of a clip
+    stand_share: float = bounded(0.0, ge=0, lt=1)
+    stand_s: float = bounded(10.0, gt=0)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
     num_learning_epochs: int = bounded(5, ge=1)
@@ -525,15 +528,21 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         raise ValueError(f"no clips for levels {cfg.levels} (split {cfg.split}) in {difficulty_path}")
     if cfg.mirror_clips:  # mirror augmentation: the G1 is mirror-symmetric, so every mirrored clip is as feasible
         clips += [mirror_clip(robot, c, clip_id=f"{c.clip_id}~mirror") for c in clips]
+    groups = [0] * len(clips)
+    if cfg.stand_share > 0:  # the standing reference: its own sampling share (group 1)
+        clips.append(standing_clip(robot, cfg.stand_s, gmt_cfg.motion.fps, gmt_cfg.default_dof(robot)))
+        groups.append(1)
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
     action_scale = resolve_action_scale(cfg.action_scale, robot)
 
-    def make_env(num_envs: int, seed: int) -> TrackingEnv:
-        return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device,
+    def make_env(num_envs: int, seed: int, stand_share: float) -> TrackingEnv:
+        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration)
+        sampler.set_group_shares(groups, (1.0 - stand_share, stand_share))
+        return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
                            action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin)
 
     torch.manual_seed(cfg.seed)
-    env = make_env(cfg.num_envs, cfg.seed)
+    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share)
     eval_envs = cfg.eval_envs or cfg.num_envs
     eval_seed = cfg.seed + 10_000
     train_cfg = runner_config(cfg)
@@ -544,7 +553,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
     actor = runner.alg.get_policy()
     scale_output_layer(actor, cfg.actor_output_init_scale)  # a resumed run loads its own weights below
-    baseline = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
+    baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
     resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)]))
@@ -576,7 +585,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     train_time = time.perf_counter() - t0
     env.cfg = gmt_cfg
     actor = runner.alg.get_policy()
-    trained = evaluate_policy(make_env(eval_envs, eval_seed), _policy_fn(actor, cfg.device), cfg.eval_steps)
+    trained = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
     save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
                 extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": cfg.action_origin})
     history = MetricsWriter.history

@@ -1,8 +1,9 @@
 """Unitree G1 29-DoF model from MuJoCo Menagerie, built through ``mujoco.MjSpec``.
 
-Actuation follows BeyondMimic/mjlab (paper, GMT appendix "Simulation Configuration"): PD position
-actuators with kp = I·ω², kd = 2·ζ·I·ω, ω = 2π·10 Hz, ζ = 2, where I is the reflected rotor
-armature of the joint's motor. Physics dt 0.005 s, control decimation 4 (50 Hz).
+Actuation follows BeyondMimic/mjlab (the paper's GMT appendix "Simulation Configuration" gives no gains):
+PD position actuators with kp = I·ω², kd = 2·ζ·I·ω, ω = 2π·f, ζ = 2, where I is the reflected rotor armature
+of the joint's motor; f = ``natural_freq_hz``: mjlab's 10 Hz here, 15 Hz in ``params.yaml`` (Unitree's own G1
+gains sit at 10–16 Hz by this measure; docs/tracker.md has the measured effect). Physics dt 0.005 s, control decimation 4 (50 Hz).
 
 Everything is addressed by *name*; index arrays are derived from the compiled model once.
 """
