@@ -14,9 +14,10 @@ import torch
 from phygile.core.rotations import quat_mul, yaw_quat
 from phygile.data.ingest import resample
 from phygile.features.extract import FeatureConfig, canonicalize, extract_features
-from phygile.finetune.execute import Execution, SimStart, Tracker, standing_clip
+from phygile.finetune.execute import Execution, SimStart, Tracker
 from phygile.finetune.horizon import PerformConfig, condition_reference, perform, tail_window, to_world
 from phygile.gmt.config import GMTConfig
+from phygile.gmt.motion_lib import standing_clip
 
 
 class FakeGen:

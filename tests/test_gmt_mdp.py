@@ -463,11 +463,26 @@ def test_group_shares_are_exact_whatever_the_clip_lengths(lib) -> None:
         s = UniformSampler(lib, by_duration=by_duration)
         s.set_group_shares([0, 1], (0.8, 0.2))
         torch.testing.assert_close(s.probs, torch.tensor([0.8, 0.2], dtype=torch.float64))
+    s = UniformSampler(lib, by_duration=False)
     s.set_group_shares([1, 1], (0.8, 0.2))  # group 0 empty: its share goes to the others
-    assert float(s.probs.sum()) == pytest.approx(1.0)
+    torch.testing.assert_close(s.probs, torch.tensor([0.5, 0.5], dtype=torch.float64))
     s.set_group_shares([0, 1], (1.0, 0.0))  # a zero share excludes its group
     assert float(s.probs[1]) == 0.0
+    s.set_group_shares([1, 1], (1.0, 0.0))  # no clip with a positive share: drawn as without groups
+    torch.testing.assert_close(s.probs, torch.tensor([0.5, 0.5], dtype=torch.float64))
     with pytest.raises(ValueError, match="one entry per clip"):
         s.set_group_shares([0], (1.0,))
-    with pytest.raises(ValueError, match="positive share"):
-        s.set_group_shares([1, 1], (1.0, 0.0))
+    with pytest.raises(ValueError, match="group ids"):
+        s.set_group_shares([0, 2], (0.5, 0.5))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        s.set_group_shares([0, 1], (1.2, -0.2))
+
+
+def test_group_shares_keep_duration_weighting_inside_a_group(robot, clips) -> None:
+    """Three clips, groups [0, 0, 1]: group 0 gets its share, split between its clips ∝ duration."""
+    lib3 = MotionLibrary(robot, [*clips, clips[0]])
+    s = UniformSampler(lib3)
+    s.set_group_shares([0, 0, 1], (0.6, 0.4))
+    n0, n1 = (float(v) for v in lib3.lengths[:2] - 1)
+    torch.testing.assert_close(s.probs, torch.tensor([0.6 * n0 / (n0 + n1), 0.6 * n1 / (n0 + n1), 0.4],
+                                                     dtype=torch.float64))

@@ -190,7 +190,9 @@ def test_truncated_policy_file_names_the_path(robot, tmp_path):
         load_policy(path)
 
 
-def test_stand_share_adds_the_standing_reference_to_training_only(robot, train_files, tmp_path):  # noqa: F811
+def test_stand_share_adds_the_standing_reference_to_training_only(robot, train_files, tmp_path,  # noqa: F811
+                                                                   monkeypatch):
+    import phygile.gmt.train as train_mod
     from phygile.gmt import GMTConfig
     from phygile.gmt.motion_lib import standing_clip
 
@@ -198,10 +200,21 @@ def test_stand_share_adds_the_standing_reference_to_training_only(robot, train_f
     run = replace(RUN, iterations=1, eval_steps=2)
     plain = train_gmt(run, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / "a",
                       features_dir=features)
+    drawn = []  # (num_envs, P(standing reference)) of every env train_gmt builds
+    env_cls = train_mod.TrackingEnv
+
+    def recording_env(*args, sampler, **kw):
+        drawn.append((args[3], float(sampler.probs[-1])))
+        return env_cls(*args, sampler=sampler, **kw)
+
+    monkeypatch.setattr(train_mod, "TrackingEnv", recording_env)
     stand = train_gmt(replace(run, stand_share=0.5, stand_s=2.0), GMTConfig(), DomainRandConfig(), robot, motions,
                       difficulty, tmp_path / "b", features_dir=features)
-    assert stand["num_clips"] == plain["num_clips"] + 1
+    assert stand["num_clips"] == plain["num_clips"] and stand["stand_share"] == 0.5
+    assert drawn[0] == (RUN.num_envs, pytest.approx(0.5))  # the training env: half its episodes stand
+    assert drawn[1:] and all(p == 0.0 for _, p in drawn[1:])  # the evaluation envs never draw it
     assert plain["baseline"] == stand["baseline"]  # the evaluation draws from the train clips only
+    assert load_policy(tmp_path / "b" / "policy.pt")[1]["clip_ids"] == load_policy(tmp_path / "a" / "policy.pt")[1]["clip_ids"]
     c = standing_clip(robot, 2.0, 50.0, GMTConfig().default_dof(robot))
     assert c.num_frames == 101 and float(abs(c.dof_pos - c.dof_pos[0]).max()) == 0.0
     with pytest.raises(ParamsError, match=r"train_gmt\.stand_share"):

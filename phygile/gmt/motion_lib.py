@@ -15,6 +15,7 @@ Velocities (world frame, matching :class:`~phygile.sim.state.SimState`):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Protocol
@@ -186,14 +187,20 @@ class UniformSampler:
 
     def set_group_shares(self, groups: Sequence[int], shares: Sequence[float]) -> None:
         """Per-clip weights so that clips of group ``g`` are drawn with probability ``shares[g]`` in all (clip ∝
-        duration, or uniform, inside a group, as the sampler draws); an empty group's share goes to the others."""
+        duration, or uniform, inside a group, as the sampler draws). An empty group's share goes to the others;
+        when no clip is in a group with a positive share, every clip is drawn as without groups."""
         g = torch.as_tensor(list(groups), dtype=torch.long, device=self.lengths.device)
         if g.shape != self.weights.shape:
             raise ValueError(f"groups must have one entry per clip ({self.weights.numel()}), got {g.numel()}")
+        if g.numel() and (int(g.min()) < 0 or int(g.max()) >= len(shares)):
+            raise ValueError(f"group ids must lie in [0, {len(shares)}) (one share each), got {sorted(set(g.tolist()))}")
+        if any(not math.isfinite(v) or v < 0 for v in shares):
+            raise ValueError(f"shares must be finite and >= 0, got {list(shares)}")
         base = self._base()
         present = [k for k in range(len(shares)) if bool((g == k).any()) and shares[k] > 0]
         if not present:
-            raise ValueError(f"no clip in a group with a positive share (shares {list(shares)})")
+            self.set_weights(torch.ones_like(self.weights))
+            return
         total = sum(shares[k] for k in present)
         w = torch.zeros_like(self.weights)
         for k in present:

@@ -599,7 +599,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         "iterations_per_s": todo / train_time if todo and train_time > 0 else 0.0,
         "env_steps_per_s": steps_run / train_time if todo and train_time > 0 else 0.0,
         "train_time_s": train_time,
-        "num_clips": len(clips),
+        "num_clips": groups.count(0),  # the training clips (mirrors included), not the standing reference
+        "stand_share": cfg.stand_share,
         "num_envs": cfg.num_envs,
         "last": {k: v for k, v in history[max(history)].items() if math.isfinite(v)} if history else {},
     }
