@@ -129,7 +129,7 @@ tags:
     max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
-  steps: 1600            # about 15 min on 2 cores (800: side accuracy 0.65 vs 0.79, docs/generator.md)
+  steps: 1400            # about 14 min on 2 cores (800: side accuracy 0.65 vs 0.79 at 1600, docs/generator.md)
   batch_size: 32
   lr: 3.0e-4
   weight_decay: 0.0
@@ -363,7 +363,7 @@ perform:                  # text -> generate-simulate-select (paper, "Physics-Pr
 
 finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, generator frozen
   rounds: 3
-  iterations: 120         # PPO iterations per round (train_gmt's PPO settings)
+  iterations: 100         # PPO iterations per round (train_gmt's PPO settings)
   prompts: 24             # training captions rolled out per round
   seconds: 3.0
   generated_share: 0.5    # sampling share of the rollout references
