@@ -129,7 +129,7 @@ tags:
     max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
-  steps: 1400            # about 14 min on 2 cores (800: side accuracy 0.65 vs 0.79 at 1600, docs/generator.md)
+  steps: 1400            # about 12.5 min on 2 cores (side accuracy: 800 0.65, 1400 0.86; docs/generator.md)
   batch_size: 32
   lr: 3.0e-4
   weight_decay: 0.0
