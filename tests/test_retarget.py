@@ -328,11 +328,34 @@ def test_cli_retarget_writes_csv_and_npz(tmp_path, capsys):
     assert "bad.bvh: line 4" in err and not (tmp_path / "b.csv").exists()
 
 
-def test_demo_data_regenerates_byte_for_byte(robot, tmp_path):
+def _same_to_the_printed_digit(a: str, b: str) -> tuple[bool, str]:
+    """Two text files equal token by token, numbers within one unit of their last printed digit: across CPU types
+    numpy's SIMD kernels move the last bits (docs/reliability.md), which may flip a rounded digit, a zero's sign or an
+    Euler angle between +180° and −180° (the same rotation)."""
+    ta, tb = a.split(), b.split()
+    if len(ta) != len(tb) or a.count("\n") != b.count("\n"):
+        return False, f"{len(ta)} vs {len(tb)} tokens"
+    for i, (x, y) in enumerate(zip(ta, tb, strict=True)):
+        if x == y:
+            continue
+        try:
+            fx, fy = float(x), float(y)
+        except ValueError:
+            return False, f"token {i}: {x!r} vs {y!r}"
+        digits = len(x.partition(".")[2])
+        tol = 1.01 * 10.0**-digits
+        off = abs(fx - fy)
+        if "." not in x or len(y.partition(".")[2]) != digits or min(off, abs(off - 360.0)) > tol:  # ±180° alike
+            return False, f"token {i}: {x} vs {y}"
+    return True, ""
+
+
+def test_demo_data_regenerates_to_the_printed_digit(robot, tmp_path):
     from phygile.retarget.demo import write_demo
 
     for path in write_demo(tmp_path, robot):
-        assert path.read_bytes() == (ROOT / "data/raw/bvh" / path.name).read_bytes(), path.name
+        same, where = _same_to_the_printed_digit(path.read_text(), (ROOT / "data/raw/bvh" / path.name).read_text())
+        assert same, f"{path.name}: {where}"
         txt = f"texts/{path.stem}.txt"
         assert (tmp_path / txt).read_bytes() == (ROOT / "data/raw/bvh" / txt).read_bytes()
 
@@ -407,3 +430,13 @@ def test_stage_outputs_are_the_same_bytes_on_every_run(robot, tmp_path):
     assert report_table(a) == report_table(b)
     for name in ("walk.npz", "walk.csv"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def test_printed_digit_comparison_catches_real_changes():
+    assert _same_to_the_printed_digit("OFFSET 1.0000 -0.0000\n", "OFFSET 1.0001 0.0000\n")[0]
+    assert _same_to_the_printed_digit("180.0000\n", "-180.0000\n")[0]
+    assert not _same_to_the_printed_digit("OFFSET 1.0000\n", "OFFSET 1.0003\n")[0]
+    assert not _same_to_the_printed_digit("90.0000\n", "-90.0000\n")[0]
+    assert not _same_to_the_printed_digit("OFFSET 1.0000\n", "OFFSET 1.000\n")[0]
+    assert not _same_to_the_printed_digit("JOINT Hips\n", "JOINT Spine\n")[0]
+    assert not _same_to_the_printed_digit("1.0 2.0\n", "1.0 2.0 3.0\n")[0]
