@@ -366,6 +366,7 @@ stages:
       - phygile/data/mirror.py
       - phygile/data/motion.py
       - phygile/gmt/__init__.py
+      - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
       - phygile/gmt/env.py
       - phygile/gmt/math.py
@@ -421,6 +422,7 @@ stages:
       - phygile/data/mirror.py
       - phygile/data/motion.py
       - phygile/gmt/__init__.py
+      - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
       - phygile/gmt/env.py
       - phygile/gmt/evaluate.py
@@ -488,6 +490,7 @@ stages:
       - phygile/finetune/tracker.py
       - phygile/gen
       - phygile/gmt/__init__.py
+      - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
       - phygile/gmt/env.py
       - phygile/gmt/math.py

@@ -280,6 +280,22 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   max_clips: null
   stand_share: 0.0         # share of episodes tracking a standing reference (q_default held; docs/tracker.md)
   stand_s: 10.0            # its length (s)
+  adaptive_sampling:       # error-driven file sampling + freeze-and-drop (paper, GMT appendix; docs/tracker.md)
+    enabled: true
+    error_alpha: 0.25       # alpha: EMA of a file's mean MPJPE
+    success_beta: 0.4       # beta: EMA of its success / failure counts
+    error_scale: 0.3        # c (m)
+    success_weight: 0.15    # w, after the warm-up
+    success_warmup_iterations: 6000
+    temperature: 1.05       # T
+    uniform_mix: 0.2        # epsilon: minimum coverage
+    freeze: true
+    freeze_error: 0.1       # tau_err (m)
+    freeze_success: 0.15    # tau_succ
+    freeze_min_attempts: 20000
+    freeze_iterations: 4000
+    freezes_to_drop: 2
+    freeze_check_interval: 500
   num_steps_per_env: 24
   num_learning_epochs: 5
   num_mini_batches: 4

@@ -476,6 +476,11 @@ def test_group_shares_are_exact_whatever_the_clip_lengths(lib) -> None:
         s.set_group_shares([0, 2], (0.5, 0.5))
     with pytest.raises(ValueError, match="finite and >= 0"):
         s.set_group_shares([0, 1], (1.2, -0.2))
+    # the constructor takes the groups too (train_gmt, finetune_gmt), and only with their shares
+    torch.testing.assert_close(UniformSampler(lib, groups=[0, 1], shares=(0.3, 0.7)).probs,
+                               torch.tensor([0.3, 0.7], dtype=torch.float64))
+    with pytest.raises(ValueError, match="go together"):
+        UniformSampler(lib, groups=[0, 1])
 
 
 def test_group_shares_keep_duration_weighting_inside_a_group(robot, clips) -> None:

@@ -8,6 +8,9 @@ works they are skipped with the renderer's own message. The pure parts run every
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -187,6 +190,28 @@ def test_known_pose_renders_lit_not_blank_and_centred(renderer, robot):
     # the camera follows the pelvis: the robot 5 m further is drawn the same way
     far = _robot_mask(renderer, robot, stand(robot, x=5.0)[0])
     assert abs(np.nonzero(far)[1].mean() - xs.mean()) < 3
+
+
+def test_markers_do_not_depend_on_what_the_scene_slots_held_before(renderer, robot):
+    """mjv_initGeom leaves material, shadow, transparency and category of a scene slot as they were; the previews
+    once differed in a few pixels between processes because of it (docs/previews.md). Poisoned slots must give
+    the same frame as clean ones."""
+    q = stand(robot)[0]
+    soles = renderer.soles(q[None])[0]
+    trail = np.array([[q[0] - 0.6, q[1], 0.2], [q[0] - 0.3, q[1] + 0.05, 0.6], [q[0], q[1], 1.0]])
+    ghost = q.copy()
+    ghost[1] += 0.4
+    args = dict(lookat=(q[0], q[1], 0.3), soles=soles, sole_state=np.array([1, 2]), trail=trail, ghost_qpos=ghost)
+    clean = renderer.render(q, **args)
+    scn = renderer._renderer.scene
+    for i in range(scn.maxgeom):  # what a reused allocation might hold
+        g = scn.geoms[i]
+        g.matid, g.segid, g.objid, g.objtype, g.category = 1, 7, 3, 5, 4
+        g.transparent, g.castshadow, g.camdist = 1, 1, -5.0
+    poisoned = renderer.render(q, **args)
+    assert np.array_equal(clean, poisoned)
+    bare = renderer.render(q, lookat=args["lookat"], ghost_qpos=ghost)
+    assert np.abs(clean.astype(int) - bare.astype(int)).sum() > 0  # the markers are drawn
 
 
 def test_ghost_overlay_is_visible_and_tinted(renderer, robot):
@@ -395,9 +420,6 @@ def test_cli_eval_tracking_render_writes_side_by_side_videos(robot, tmp_path, mo
 
 def test_without_gl_the_stage_exits_3_and_says_what_to_install(tmp_path, monkeypatch):
     """No usable backend: a clear message and exit code 3, nothing written (a subprocess: mujoco reads MUJOCO_GL once)."""
-    import os
-    import subprocess
-    import sys
     from pathlib import Path
 
     from phygile.core import gl
@@ -415,3 +437,4 @@ def test_without_gl_the_stage_exits_3_and_says_what_to_install(tmp_path, monkeyp
     assert res.returncode == 3, res.stderr[-2000:]
     assert "previews: cannot render" in res.stderr and "libegl1" in res.stderr
     assert not (tmp_path / "p").exists()
+

@@ -131,8 +131,7 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
         return MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps), [0] * len(train_clips) + [1] * len(generated) + [2]
 
     def make_env(lib: MotionLibrary, groups: list[int], seed: int) -> TrackingEnv:
-        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration)
-        sampler.set_group_shares(groups, shares)
+        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration, groups=groups, shares=shares)
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
                            action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin)
 

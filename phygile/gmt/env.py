@@ -15,7 +15,8 @@ physics dt 0.005 s × decimation 4):
    limit **and** the end of the reference clip (the MDP's ``motion_ended``); they are reported in
    ``extras["time_outs"]`` so PPO bootstraps them. Envs whose simulation diverged (the backend already
    reset them to a fallback state) are counted, get reward 0 and are done (not a time-out);
-5. done envs are reset (unless ``auto_reset=False``: execution of one reference, the caller stops) by
+5. the sampler's optional ``observe`` hook gets the episodes that ended (clip, mean MPJPE, success = not a
+   failure), once per step; done envs are reset (unless ``auto_reset=False``: execution of one reference, the caller stops) by
    reference state initialization: (clip, frame) from the sampler, the sim put
    exactly on that reference state (``ref_to_sim_state`` → ``sim.reset``), push timers restarted;
 6. observations of the new state (policy 616, critic 748, future (5, 65)), as a ``TensorDict``.
@@ -72,6 +73,9 @@ class TrackingEnv(VecEnv):
         self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed) + 1)
         self.sampler: MotionSampler = sampler or UniformSampler(motion_lib, cfg.motion.weight_by_duration)
+        # optional sampler hook: the episodes that ended each step (clip, mean MPJPE, success), e.g. for adaptive
+        # sampling (phygile.gmt.adaptive); called once per step, also when none ended
+        self._episodes_ended = getattr(self.sampler, "observe", None)
         self.idx = GMTIndices.from_robot(robot, cfg, self.device)
         self.joint_offset = self.domain_rand.joint_offset
         self.action_scale = torch.as_tensor(action_scale, dtype=torch.float32, device=self.device)
@@ -85,6 +89,7 @@ class TrackingEnv(VecEnv):
         self.start_frame = torch.zeros(e, **long)
         self.actions = torch.zeros(e, NUM_DOF, device=self.device)
         self.prev_actions = torch.zeros_like(self.actions)
+        self.episode_error = torch.zeros(e, device=self.device)  # sum of the episode's per-step MPJPE (m)
         start = self.sim.state()
         self._reset_qpos = start.qpos.double().cpu().numpy()
         self._reset_qvel = start.qvel.double().cpu().numpy()
@@ -128,6 +133,7 @@ class TrackingEnv(VecEnv):
         self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)  # divergence → back to this start
         self.domain_rand.pushes.reset(ids.cpu())
         self.episode_length_buf[ids] = 0
+        self.episode_error[ids] = 0.0
         self.actions[ids] = 0.0
         self.prev_actions[ids] = 0.0
 
@@ -196,6 +202,7 @@ class TrackingEnv(VecEnv):
         err = errors["mpjpe"]
         n_div = int(diverged.sum())
         self.num_diverged += n_div
+        self.episode_error += torch.where(ok, err, torch.zeros_like(err))
 
         log: dict[str, Tensor | float] = {f"Reward/{k}": v.mean() for k, v in terms.items()}
         okf = ok.float()
@@ -210,6 +217,9 @@ class TrackingEnv(VecEnv):
                                   "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
 
         done_ids = dones.nonzero().reshape(-1)
+        if self._episodes_ended is not None:  # success: ended without a failure (a time-out or the clip's end)
+            steps = self.episode_length_buf[done_ids].clamp_min(1).to(self.episode_error.dtype)
+            self._episodes_ended(self.clip[done_ids], self.episode_error[done_ids] / steps, time_out[done_ids])
         if self.auto_reset and done_ids.numel():
             self.reset_envs(done_ids)
             state = self.sim.state()

@@ -169,15 +169,21 @@ class MotionSampler(Protocol):
 class UniformSampler:
     """Clip ∝ duration (or uniform over clips) × optional per-clip weights; start frame uniform.
 
-    ``set_weights`` is the hook a later curriculum / level sampler uses to reweight clips.
+    ``set_weights`` is the hook a later curriculum / level sampler uses to reweight clips; ``groups`` / ``shares``
+    give each group of clips an exact share (:meth:`set_group_shares`).
     """
 
-    def __init__(self, lib: MotionLibrary, by_duration: bool = True, weights: torch.Tensor | None = None) -> None:
+    def __init__(self, lib: MotionLibrary, by_duration: bool = True, weights: torch.Tensor | None = None,
+                 groups: Sequence[int] | None = None, shares: Sequence[float] | None = None) -> None:
         self.lengths = lib.lengths
         self.by_duration = by_duration
         self.weights = torch.ones(lib.num_clips, dtype=torch.float64, device=lib.device)
         if weights is not None:
             self.set_weights(weights)
+        if groups is not None or shares is not None:  # exact group shares (replace ``weights``)
+            if groups is None or shares is None:
+                raise ValueError("groups and shares go together")
+            self.set_group_shares(groups, shares)
 
     def set_weights(self, weights: torch.Tensor) -> None:
         w = torch.as_tensor(weights, dtype=torch.float64, device=self.lengths.device)

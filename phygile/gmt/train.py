@@ -51,6 +51,7 @@ from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.mirror import mirror_clip
 from phygile.data.motion import MotionClip, read_motions
+from phygile.gmt.adaptive import AdaptiveSampler, AdaptiveSamplingConfig
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
@@ -85,6 +86,8 @@ class GMTTrainConfig:
     # share of episodes that track a standing reference (q_default held for stand_s seconds) instead of a clip
     stand_share: float = bounded(0.0, ge=0, lt=1)
     stand_s: float = bounded(10.0, gt=0)
+    # error-driven adaptive sampling and freeze-and-drop of the training clips (paper, GMT appendix; gmt/adaptive.py)
+    adaptive_sampling: AdaptiveSamplingConfig = field(default_factory=AdaptiveSamplingConfig)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
     num_learning_epochs: int = bounded(5, ge=1)
@@ -128,6 +131,8 @@ class GMTTrainConfig:
     def __post_init__(self) -> None:
         for name in ("levels", "exclude_levels", "actor_hidden_dims", "critic_hidden_dims"):
             setattr(self, name, tuple(int(v) for v in getattr(self, name)))
+        if not isinstance(self.adaptive_sampling, AdaptiveSamplingConfig):
+            self.adaptive_sampling = AdaptiveSamplingConfig.from_params(self.adaptive_sampling)
         if self.save_interval < 1:
             raise ValueError("train_gmt.save_interval must be >= 1")
 
@@ -260,6 +265,8 @@ def run_state(runner: OnPolicyRunner) -> dict[str, Any]:
         "rewbuffer": [float(v) for v in lg.rewbuffer],
         "lenbuffer": [float(v) for v in lg.lenbuffer],
     }
+    if hasattr(env.sampler, "state_dict"):  # the adaptive sampler's file statistics
+        state["sampler"] = env.sampler.state_dict()
     if torch.cuda.is_available() and torch.device(runner.device).type == "cuda":
         state["cuda_rng"] = torch.cuda.get_rng_state(torch.device(runner.device))
     return state
@@ -273,6 +280,10 @@ def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any]) -> None:
     env.domain_rand.gen.set_state(state["domain_rand_rng"])
     lg.rewbuffer = deque(state["rewbuffer"], maxlen=lg.rewbuffer.maxlen)
     lg.lenbuffer = deque(state["lenbuffer"], maxlen=lg.lenbuffer.maxlen)
+    if hasattr(env.sampler, "load_state_dict"):
+        if "sampler" not in state:
+            raise ValueError("checkpoint has no adaptive sampler state (made without train_gmt.adaptive_sampling)")
+        env.sampler.load_state_dict(state["sampler"])
     if "cuda_rng" in state:
         torch.cuda.set_rng_state(state["cuda_rng"], torch.device(runner.device))
 
@@ -535,14 +546,16 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
     action_scale = resolve_action_scale(cfg.action_scale, robot)
 
-    def make_env(num_envs: int, seed: int, stand_share: float) -> TrackingEnv:
-        sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration)
-        sampler.set_group_shares(groups, (1.0 - stand_share, stand_share))
+    def make_env(num_envs: int, seed: int, stand_share: float, adaptive: bool = False) -> TrackingEnv:
+        shares, by_duration = (1.0 - stand_share, stand_share), gmt_cfg.motion.weight_by_duration
+        # adaptive in training only: the evaluation envs draw as the plain sampler
+        sampler = (AdaptiveSampler(lib, cfg.adaptive_sampling, cfg.num_steps_per_env, by_duration, groups, shares)
+                   if adaptive else UniformSampler(lib, by_duration, groups=groups, shares=shares))
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
                            action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin)
 
     torch.manual_seed(cfg.seed)
-    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share)
+    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share, cfg.adaptive_sampling.enabled)
     eval_envs = cfg.eval_envs or cfg.num_envs
     eval_seed = cfg.seed + 10_000
     train_cfg = runner_config(cfg)
@@ -604,4 +617,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         "num_envs": cfg.num_envs,
         "last": {k: v for k, v in history[max(history)].items() if math.isfinite(v)} if history else {},
     }
+    if isinstance(env.sampler, AdaptiveSampler):  # frozen / dropped files and the hardest ones
+        rep = env.sampler.report([c.clip_id for c in clips])
+        metrics["sampling"] = {**{k: rep[k] for k in ("iteration", "dropped", "frozen")}, "hardest": rep["clips"][:10]}
     return metrics

@@ -315,6 +315,12 @@ class MotionRenderer:
         g = scn.geoms[scn.ngeom]
         mujoco.mjv_initGeom(g, kind, np.asarray(size, float), np.asarray(pos, float), np.eye(3).reshape(-1),
                             np.asarray(rgba, np.float32))
+        # mjv_initGeom leaves these as the scene slot holds them: memory of an earlier frame's geom or, for a slot
+        # never used, whatever the allocator returned (it varies between processes: material, shadow casting and
+        # transparency of the markers, hence a few different pixels in some runs); set every one of them
+        g.matid, g.segid, g.objid, g.camdist = -1, -1, -1, 0.0
+        g.objtype, g.category = mujoco.mjtObj.mjOBJ_UNKNOWN, mujoco.mjtCatBit.mjCAT_DECOR
+        g.transparent, g.castshadow = 0, 0
         scn.ngeom += 1
         return g
 
