@@ -278,7 +278,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   stand_share: 0.25        # share of episodes tracking a standing reference (q_default held; docs/tracker.md)
   stand_s: 10.0            # its length (s)
   adaptive_sampling:       # error-driven file sampling + freeze-and-drop (paper, GMT appendix; docs/tracker.md)
-    enabled: false          # 2 seeds on val: within the plain sampler's seed spread (docs/tracker.md); paper: true
+    enabled: false          # 3 seeds on val: within the plain sampler's seed spread (docs/tracker.md); paper: true
     error_alpha: 0.25       # alpha: EMA of a file's mean MPJPE
     success_beta: 0.4       # beta: EMA of its success / failure counts
     error_scale: 0.3        # c (m)
