@@ -100,9 +100,8 @@ class AdaptiveSampler(UniformSampler):
             raise ValueError(f"steps_per_iteration must be >= 1, got {steps_per_iteration}")
         self.cfg = cfg
         self.steps_per_iteration = int(steps_per_iteration)
-        self.groups = torch.as_tensor(groups, dtype=torch.long)
-        self.shares = [float(s) for s in shares]
-        self.adaptive = self.groups == adaptive_group
+        self._plain = self.weights.clone()  # exact group shares, ∝ base inside each group (the empty history)
+        self.adaptive = torch.as_tensor(groups, dtype=torch.long) == adaptive_group
         f64 = {"dtype": torch.float64}
         self.error = torch.zeros(n, **f64)
         self.success = torch.zeros(n, **f64)
@@ -200,8 +199,7 @@ class AdaptiveSampler(UniformSampler):
             return
         score = sampling_scores(self.error, self.p_success, self.seen, self.cfg, self.iteration)
         inner = sampling_probs(score, base, active, self.cfg)  # sums to 1 over the adaptive group
-        self.set_group_shares(self.groups.tolist(), self.shares)  # exact shares, ∝ base inside each group
-        w = self.weights.clone()
+        w = self._plain.clone()
         share = float((base * w)[self.adaptive].sum())  # the adaptive group's share of the total
         w[self.adaptive] = inner[self.adaptive] * share / base[self.adaptive]  # inactive files: inner = 0
         self.set_weights(w)
