@@ -368,9 +368,12 @@ stages:
       - phygile/gmt/__init__.py
       - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
+      - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
+      - phygile/gmt/expansion.py
       - phygile/gmt/math.py
       - phygile/gmt/mdp
+      - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
@@ -424,11 +427,14 @@ stages:
       - phygile/gmt/__init__.py
       - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
+      - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
       - phygile/gmt/evaluate.py
+      - phygile/gmt/expansion.py
       - phygile/gmt/math.py
       - phygile/gmt/mcap_log.py
       - phygile/gmt/mdp
+      - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
@@ -492,9 +498,12 @@ stages:
       - phygile/gmt/__init__.py
       - phygile/gmt/adaptive.py
       - phygile/gmt/config.py
+      - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
+      - phygile/gmt/expansion.py
       - phygile/gmt/math.py
       - phygile/gmt/mdp
+      - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
@@ -635,6 +644,7 @@ stages:
       - phygile/gmt/config.py
       - phygile/gmt/export.py
       - phygile/gmt/math.py
+      - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
       - phygile/robot/__init__.py

@@ -296,6 +296,37 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
     freeze_iterations: 4000
     freezes_to_drop: 2
     freeze_check_interval: 500
+  curriculum:              # Stage I level-wise curriculum (paper, GMT appendix "Curriculum Learning"; docs/tracker.md)
+    enabled: true
+    first_level: 1
+    last_level: 10
+    check_interval: 500     # iterations between convergence checks (training MPJPE of the newest level)
+    min_iterations: 3000    # on a level before an early promotion
+    max_iterations: null    # forced promotion (not in the paper)
+    min_improvement: 0.03   # relative MPJPE gain below which a check stalls
+    patience: 3             # consecutive stalls that promote
+    intro_start: 0.2        # r_start: share of a new level's files at its unlock ...
+    intro_iterations: 3000  # ... growing to all of them over T_intro ...
+    intro_extra_iterations: 2000  # ... + this from level 4 on
+    intro_extra_from_level: 4
+    replay_share: 0.3       # minimum share of the earlier levels (the paper gives no value)
+  post_training:            # Stage II global soft post-training (paper, Methods; docs/tracker.md)
+    start_iteration: 150000 # Stage II from here to the end (the paper gives no length: ours)
+    balance_weight: 0.01    # lambda_bal of L_bal = K sum_j f_j p_j (the paper gives no value)
+    ce_weight: 0.01         # the low-weight CE kept in Stage II (no value in the paper)
+    expert_addition:        # spawn an expert for persistently uncertain files (paper; every value ours)
+      enabled: true         # needs moe.spare_experts > 0
+      check_interval: 500   # iterations between checks
+      stats_ema: 0.5        # weight of a check's means in the per-file EMAs
+      entropy_threshold: 0.8  # normalized routing entropy at or above ...
+      gap_threshold: 0.2    # ... and top-1/top-2 gap at or below: uncertain
+      patience: 2           # consecutive uncertain checks: persistently difficult
+      difficult_fraction: 0.2  # share of the files that triggers an addition
+      cooldown: 1000        # iterations between additions
+      cold_start_mass: 0.3  # the new expert's routing-mass cap, rising to 1 ...
+      cold_start_iterations: 1000  # ... over this
+      new_lr_scale: 2.0     # the new expert's step size x this during the cold start
+      old_lr_scale: 0.5     # the older experts' x this meanwhile
   num_steps_per_env: 24
   num_learning_epochs: 5
   num_mini_batches: 4
@@ -311,8 +342,21 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   use_clipped_value_loss: true
   init_noise_std: 1.0
   empirical_normalization: true
-  actor_class: rsl_rl.models:MLPModel
-  actor_kwargs: {}
+  actor_class: phygile.gmt.moe:MoEModel   # the paper's mixture of experts (train_gmt.moe; docs/tracker.md)
+  actor_kwargs: {}          # extra constructor args of a plug-in actor_class
+  moe:                      # the MoE actor's settings, used when actor_class is phygile.gmt.moe:MoEModel
+    num_experts: 10         # K: one per curriculum level
+    top_k: 2                # k candidates run per step (the paper gives no value)
+    refresh_steps: 10       # M: candidate refresh every 0.2 s (no value in the paper)
+    temperature: 1.0        # tau (no value in the paper)
+    logit_ema: 0.0          # EMA weight of the logits the refresh ranks (0: off)
+    latent_dim: 128         # z_t (paper: 128)
+    encoder_channels: 128
+    gate_hidden_dims: [256]
+    hard_route_prob: 0.8    # rho_hard (paper)
+    ce_weight: 0.1          # lambda_CE in Stage I (no value in the paper)
+    balance_weight: 0.0     # lambda_bal in Stage I (Stage II: post_training.balance_weight)
+    spare_experts: 2           # slots Stage II's expert addition may unlock (post_training.expert_addition)
   actor_hidden_dims: [2048, 1024, 512]   # per expert once the MoE actor lands
   critic_hidden_dims: [2048, 1024, 512]
   activation: elu

@@ -12,9 +12,12 @@ env count) is timed in parts by wrapping the calls the loop makes:
 * ``other``: what is left of the iteration (rsl-rl's logger, NaN checks, device moves).
 
 Prints env-steps/s of the whole loop and its ratio to bare ``Batch.step`` (:func:`env_throughput.raw_step_rate`)
-measured in the same run, for each env count. Goal (issue #9): ratio ≥ 0.8 at 256 envs.
+measured in the same run, for each env count. Goal (issue #9): ratio ≥ 0.8 at 256 envs. ``--actor moe`` (or
+``both``) times the mixture-of-experts actor (``train_gmt.moe``, :mod:`phygile.gmt.moe`) instead of / beside the
+MLP; its rows also give the loop's ratio to the MLP loop of the same run.
 
-Run: ``.venv/bin/python bench/train_throughput.py [--envs 128 256 512] [--iterations 3] [--nthread 0]``.
+Run: ``.venv/bin/python bench/train_throughput.py [--envs 128 256 512] [--iterations 3] [--nthread 0]
+[--actor mlp|moe|both]``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ from env_throughput import _bench_clips, raw_step_rate
 from phygile.core.params import load_params, section
 from phygile.gmt import GMTConfig, MotionLibrary
 from phygile.gmt.env import TrackingEnv
-from phygile.gmt.train import GMTTrainConfig, ResumableRunner, resolve_action_scale, runner_config
+from phygile.gmt.moe import CLASS_NAME as MOE_CLASS
+from phygile.gmt.moe import route_width
+from phygile.gmt.train import GMTTrainConfig, ResumableRunner, _is_moe, resolve_action_scale, runner_config
 from phygile.robot import G1
 from phygile.sim.randomization import DomainRandConfig
 
@@ -70,8 +75,10 @@ def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, floa
     torch.set_num_threads(max(1, cfg.torch_threads))
     torch.manual_seed(cfg.seed)
     lib = MotionLibrary(robot, _bench_clips(robot))
+    route = route_width(cfg.moe.num_experts) if _is_moe(cfg.actor_class) else 0  # the MoE's routing context
     env = TrackingEnv(robot, lib, GMTConfig(), cfg.num_envs, DomainRandConfig(), seed=0, nthread=cfg.nthread,
-                      action_scale=resolve_action_scale(cfg.action_scale, robot))
+                      action_scale=resolve_action_scale(cfg.action_scale, robot), route_width=route,
+                      clip_levels=torch.ones(lib.num_clips))
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's model summary
         runner = ResumableRunner(env, runner_config(cfg), log_dir=None, device="cpu",
                                  update_threads=cfg.update_threads)
@@ -101,6 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--nthread", type=int, default=0, help="MuJoCo batch threads (0: all CPUs)")
     ap.add_argument("--params", default="params.yaml", help="train_gmt settings (PPO, networks, action scale)")
     ap.add_argument("--update-threads", type=int, default=None, help="override train_gmt.update_threads")
+    ap.add_argument("--actor", choices=("mlp", "moe", "both"), default="mlp",
+                    help="the MLP of train_gmt, the MoE actor (train_gmt.moe), or both")
     args = ap.parse_args(argv)
     robot = G1()
     base = GMTTrainConfig.from_params(section(load_params(args.params), "train_gmt"))
@@ -109,13 +118,25 @@ def main(argv: list[str] | None = None) -> None:
     print(f"mujoco {mujoco.__version__}, torch threads {base.torch_threads} (update {base.update_threads or 'all'}), "
           f"batch nthread {args.nthread}, "
           f"{base.num_steps_per_env} steps/env, {base.num_learning_epochs} epochs x {base.num_mini_batches} mini-batches")
-    head = f"{'envs':>5} {'raw':>9} {'loop':>9} {'loop/raw':>8} " + " ".join(f"{p:>9}" for p in PARTS)
-    print(head)
+    actors = {"mlp": ["mlp"], "moe": ["moe"], "both": ["mlp", "moe"]}[args.actor]
+    if "moe" in actors:
+        m = base.moe
+        print(f"moe: K={m.num_experts} top-{m.top_k}, experts {list(base.actor_hidden_dims)}, z_t {m.latent_dim}")
+    head = f"{'envs':>5} {'actor':>5} {'raw':>9} {'loop':>9} {'loop/raw':>8} " + " ".join(f"{p:>9}" for p in PARTS)
+    print(head + ("  moe/mlp" if args.actor == "both" else ""))
     for e in args.envs:
         raw = raw_step_rate(robot, e, args.nthread, steps=100)
-        row = loop_rate(robot, replace(base, num_envs=e, nthread=args.nthread), args.iterations)
-        shares = " ".join(f"{100 * row[f'{p}_share']:8.1f}%" for p in PARTS)
-        print(f"{e:>5} {raw:9.0f} {row['env_steps_per_s']:9.0f} {row['env_steps_per_s'] / raw:8.2f} {shares}")
+        mlp_rate = None
+        for actor in actors:
+            cfg = replace(base, num_envs=e, nthread=args.nthread)
+            cfg = replace(cfg, actor_class=MOE_CLASS if actor == "moe" else "rsl_rl.models:MLPModel",
+                          actor_kwargs={})
+            row = loop_rate(robot, cfg, args.iterations)
+            rate = row["env_steps_per_s"]
+            mlp_rate = rate if actor == "mlp" else mlp_rate
+            shares = " ".join(f"{100 * row[f'{p}_share']:8.1f}%" for p in PARTS)
+            vs = f"  {rate / mlp_rate:7.2f}" if actor == "moe" and mlp_rate else ""
+            print(f"{e:>5} {actor:>5} {raw:9.0f} {rate:9.0f} {rate / raw:8.2f} {shares}{vs}")
 
 
 if __name__ == "__main__":

@@ -159,6 +159,7 @@ class Tracker:
         errs: list[np.ndarray] = []
         acts: list[np.ndarray] = []
         rows.append(snapshot())
+        self.actor.reset()  # a mixture-of-experts actor routes each batch afresh
         with torch.inference_mode():
             for _ in range(horizon):
                 action = self.actor(obs)

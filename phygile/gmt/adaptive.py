@@ -92,7 +92,8 @@ class AdaptiveSampler(UniformSampler):
 
     def __init__(self, lib: MotionLibrary, cfg: AdaptiveSamplingConfig, steps_per_iteration: int,
                  by_duration: bool = True, groups: Sequence[int] | None = None,
-                 shares: Sequence[float] = (1.0,), adaptive_group: int = 0) -> None:
+                 shares: Sequence[float] = (1.0,), adaptive_group: int = 0,
+                 strata: Sequence[int] | None = None) -> None:
         n = lib.num_clips
         groups = [0] * n if groups is None else list(groups)
         super().__init__(lib, by_duration, groups=groups, shares=shares)  # validates groups / shares
@@ -102,6 +103,11 @@ class AdaptiveSampler(UniformSampler):
         self.steps_per_iteration = int(steps_per_iteration)
         self._plain = self.weights.clone()  # exact group shares, ∝ base inside each group (the empty history)
         self.adaptive = torch.as_tensor(groups, dtype=torch.long) == adaptive_group
+        # strata (the difficulty levels): the adaptive formula runs inside each, whose share stays as the plain
+        # weights give it (paper: "file-level adaptive sampling within each difficulty level")
+        self.strata = torch.zeros(n, dtype=torch.long) if strata is None else torch.as_tensor(strata).long()
+        if self.strata.shape != (n,):
+            raise ValueError(f"strata: one per clip ({n}), got {tuple(self.strata.shape)}")
         f64 = {"dtype": torch.float64}
         self.error = torch.zeros(n, **f64)
         self.success = torch.zeros(n, **f64)
@@ -168,8 +174,17 @@ class AdaptiveSampler(UniformSampler):
 
     @property
     def active(self) -> Tensor:
-        """Files of the adaptive group that may be drawn now."""
-        return self.adaptive & ~self.frozen & ~self.dropped
+        """Files of the adaptive group that may be drawn now (in the plain pool, not frozen, not dropped)."""
+        return self.adaptive & (self._plain > 0) & ~self.frozen & ~self.dropped
+
+    def set_plain(self, weights: Tensor) -> None:
+        """New plain per-clip weights (e.g. a curriculum's pool and level shares; 0 = not drawn), then the
+        adaptive weights on top of them."""
+        w = torch.as_tensor(weights, dtype=torch.float64)
+        if w.shape != self._plain.shape or bool((w < 0).any()) or not bool((w > 0).any()):
+            raise ValueError(f"plain weights must be ({self._plain.numel()},), ≥ 0, not all zero")
+        self._plain = w
+        self._reweight()
 
     # -- freeze-and-drop ------------------------------------------------------------------------------------
     def _thaw(self) -> None:
@@ -198,10 +213,15 @@ class AdaptiveSampler(UniformSampler):
         if not bool(active.any()):  # (cannot happen: a check keeps one file) nothing adaptive to draw
             return
         score = sampling_scores(self.error, self.p_success, self.seen, self.cfg, self.iteration)
-        inner = sampling_probs(score, base, active, self.cfg)  # sums to 1 over the adaptive group
         w = self._plain.clone()
-        share = float((base * w)[self.adaptive].sum())  # the adaptive group's share of the total
-        w[self.adaptive] = inner[self.adaptive] * share / base[self.adaptive]  # inactive files: inner = 0
+        for s in torch.unique(self.strata[self.adaptive]).tolist():
+            part = self.adaptive & (self.strata == s)
+            if not bool((active & part).any()):  # a stratum with nothing to draw loses its share
+                w[part] = 0.0
+                continue
+            inner = sampling_probs(score, base, active & part, self.cfg)  # sums to 1 over the stratum
+            share = float((base * self._plain)[part].sum())  # the stratum's plain share of the total
+            w[part] = inner[part] * share / base[part]  # inactive files: inner = 0
         self.set_weights(w)
 
     # -- report / resume ------------------------------------------------------------------------------------

@@ -15,11 +15,14 @@ physics dt 0.005 s × decimation 4):
    limit **and** the end of the reference clip (the MDP's ``motion_ended``); they are reported in
    ``extras["time_outs"]`` so PPO bootstraps them. Envs whose simulation diverged (the backend already
    reset them to a fallback state) are counted, get reward 0 and are done (not a time-out);
-5. the sampler's optional ``observe`` hook gets the episodes that ended (clip, mean MPJPE, success = not a
+5. the episode hooks (the sampler's optional ``observe``, then ``episode_hooks``) get the episodes that ended (clip, mean MPJPE, success = not a
    failure), once per step; done envs are reset (unless ``auto_reset=False``: execution of one reference, the caller stops) by
    reference state initialization: (clip, frame) from the sampler, the sim put
    exactly on that reference state (``ref_to_sim_state`` → ``sim.reset``), push timers restarted;
-6. observations of the new state (policy 616, critic 748, future (5, 65)), as a ``TensorDict``.
+6. observations of the new state (policy 616, critic 748, future (5, 65)), as a ``TensorDict``; with
+   ``route_width`` > 0 also ``route`` (E, route_width): the clip's difficulty level (``clip_levels``; 0
+   unknown), the clip's index, the rest zeros: slots a mixture-of-experts actor fills with the routing it used
+   (:mod:`phygile.gmt.moe`), so that the rollout storage keeps it with the sample.
 
 Everything is batched; the random streams (DR parameters/pushes, reset sampling, observation noise) come
 from generators seeded by ``seed``, so two envs with the same seed produce identical rollouts.
@@ -58,7 +61,8 @@ class TrackingEnv(VecEnv):
     def __init__(self, robot: G1, motion_lib: MotionLibrary, cfg: GMTConfig, num_envs: int,
                  domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
                  sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
-                 nthread: int = 0, action_origin: str = "default", auto_reset: bool = True) -> None:
+                 nthread: int = 0, action_origin: str = "default", auto_reset: bool = True,
+                 clip_levels: Tensor | None = None, route_width: int = 0) -> None:
         if action_origin not in ACTION_ORIGINS:
             raise ValueError(f"action_origin: one of {ACTION_ORIGINS}, got {action_origin!r}")
         self.action_origin = action_origin
@@ -73,14 +77,21 @@ class TrackingEnv(VecEnv):
         self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed) + 1)
         self.sampler: MotionSampler = sampler or UniformSampler(motion_lib, cfg.motion.weight_by_duration)
-        # optional sampler hook: the episodes that ended each step (clip, mean MPJPE, success), e.g. for adaptive
-        # sampling (phygile.gmt.adaptive); called once per step, also when none ended
-        self._episodes_ended = getattr(self.sampler, "observe", None)
+        # hooks on the episodes that ended each step (clip, mean MPJPE, success): the sampler's ``observe`` (adaptive
+        # sampling, phygile.gmt.adaptive) and any appended (the level curriculum); called once per step, also when
+        # none ended
+        self.episode_hooks: list[Any] = [h for h in (getattr(self.sampler, "observe", None),) if h is not None]
         self.idx = GMTIndices.from_robot(robot, cfg, self.device)
         self.joint_offset = self.domain_rand.joint_offset
         self.action_scale = torch.as_tensor(action_scale, dtype=torch.float32, device=self.device)
         self.default_targets = self.idx.default_dof + self.joint_offset  # (E, 29)
         self._offsets = cfg.obs.command_offsets
+        self.route_width = int(route_width)
+        n_clips = int(motion_lib.lengths.shape[0])
+        levels = torch.zeros(n_clips) if clip_levels is None else torch.as_tensor(clip_levels, dtype=torch.float32)
+        if levels.shape != (n_clips,):
+            raise ValueError(f"clip_levels: one level per clip of the library ({n_clips}), got {tuple(levels.shape)}")
+        self.clip_levels = levels.to(self.device)
         self._frames_per_step = motion_lib.fps * self.dt
 
         e, long = self.num_envs, {"dtype": torch.long, "device": self.device}
@@ -163,6 +174,11 @@ class TrackingEnv(VecEnv):
     def _observe(self, state: SimState) -> TensorDict:
         obs = compute_observations(state, self._command(), self.actions, self.idx, self.cfg.obs,
                                    generator=self.generator)
+        if self.route_width > 0:  # routing context: the clip's level and index, then slots the actor fills
+            route = torch.zeros(self.num_envs, self.route_width, device=self.device)
+            route[:, 0] = self.clip_levels[self.clip]
+            route[:, 1] = self.clip.to(route.dtype)
+            obs["route"] = route
         return TensorDict(obs, batch_size=[self.num_envs], device=self.device)
 
     # -- VecEnv ---------------------------------------------------------------------------------
@@ -217,9 +233,11 @@ class TrackingEnv(VecEnv):
                                   "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
 
         done_ids = dones.nonzero().reshape(-1)
-        if self._episodes_ended is not None:  # success: ended without a failure (a time-out or the clip's end)
+        if self.episode_hooks:  # success: ended without a failure (a time-out or the clip's end)
             steps = self.episode_length_buf[done_ids].clamp_min(1).to(self.episode_error.dtype)
-            self._episodes_ended(self.clip[done_ids], self.episode_error[done_ids] / steps, time_out[done_ids])
+            ended = (self.clip[done_ids], self.episode_error[done_ids] / steps, time_out[done_ids])
+            for hook in self.episode_hooks:
+                hook(*ended)
         if self.auto_reset and done_ids.numel():
             self.reset_envs(done_ids)
             state = self.sim.state()

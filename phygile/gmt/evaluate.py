@@ -98,6 +98,8 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
     """Track every env's clip once from frame 0; per-env results and recordings of the first ``record`` envs."""
     e = env.num_envs
     obs = env.reset()
+    if hasattr(policy, "reset"):  # a mixture-of-experts actor: no routing state carried over from another batch
+        policy.reset()
     active = torch.ones(e, dtype=torch.bool)
     sums = {k: torch.zeros(e, dtype=torch.float64) for k in TRACKING_ERRORS}
     steps = torch.zeros(e, dtype=torch.long)
@@ -270,7 +272,7 @@ def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Do
     from phygile.gmt.policy import load_policy
 
     actor, meta = load_policy(policy_path)
-    policies: dict[str, Policy] = {"trained": lambda obs: actor(obs), "zero_action": zero_action_policy}
+    policies: dict[str, Policy] = {"trained": actor, "zero_action": zero_action_policy}
     result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir,
                          action_scale=meta["action_scale"], action_origin=meta.get("action_origin", "default"))
     per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}

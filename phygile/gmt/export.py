@@ -4,7 +4,10 @@ Tested against rsl-rl-lib 5.5.1: :class:`rsl_rl.models.MLPModel` (``obs_normaliz
 ``GaussianDistribution`` head, deterministic output = mean) with its
 :class:`rsl_rl.modules.EmpiricalNormalization`, and a plain ``nn.Sequential`` + ``EmpiricalNormalization``.
 An ``MLPModel`` is exported through its own ``as_onnx()`` wrapper (normalizer + MLP + deterministic head),
-exactly what ``OnPolicyRunner.export_policy_to_onnx`` traces. Recurrent / CNN models are not supported.
+exactly what ``OnPolicyRunner.export_policy_to_onnx`` traces. The mixture-of-experts actor
+(:class:`phygile.gmt.moe.MoEModel`) is exported through its :class:`~phygile.gmt.moe.OnnxMoE` (several named
+inputs and outputs: the routing state is explicit, :func:`export_moe_onnx`). Recurrent / CNN models are not
+supported.
 
 Exporter: torch 2.13's default ``torch.export``-based exporter (``dynamo=True``, onnxscript) works offline; it
 emits opset 18 natively and down-converts to ``opset`` (17 by default). ``dynamo=False`` selects the legacy
@@ -23,6 +26,7 @@ import torch
 from torch import nn
 
 from phygile.core.io import atomic_path
+from phygile.gmt.moe import MoEModel, OnnxMoE
 
 INPUT_NAME = "obs"
 OUTPUT_NAME = "actions"
@@ -85,6 +89,12 @@ def export_policy_onnx(
     The batch axis is dynamic. The file is written atomically. Returns the wrapped (CPU, eval) module
     that was exported, i.e. the torch reference for :func:`check_parity`.
     """
+    if isinstance(actor, MoEModel):
+        if obs_normalizer is not None:
+            raise ValueError("actor already normalizes its observations; pass obs_normalizer=None")
+        if int(actor.obs_dim) != int(obs_dim):
+            raise ValueError(f"actor expects obs_dim={actor.obs_dim}, got {obs_dim}")
+        return export_moe_onnx(actor, path, opset, dynamo)
     module = DeployPolicy(actor, obs_normalizer, obs_dim)
     dummy = (torch.zeros(2, module.obs_dim),)  # batch 2: avoids 0/1 specialisation
     with atomic_path(path) as tmp, warnings.catch_warnings():
@@ -98,6 +108,47 @@ def export_policy_onnx(
         torch.onnx.export(module, dummy, str(tmp), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                           opset_version=opset, dynamo=dynamo, **shape_args)
     return module
+
+
+def export_moe_onnx(actor: MoEModel, path: str | os.PathLike[str], opset: int = 17,
+                    dynamo: bool = True) -> OnnxMoE:
+    """Export a :class:`MoEModel` as one ONNX graph with the inputs / outputs of :class:`OnnxMoE` (dynamic batch
+    axis on every one), written atomically; returns the CPU, eval-mode torch module that was exported."""
+    module = OnnxMoE(actor).cpu().eval()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    dummy = module.dummy_inputs(2)
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=DeprecationWarning)
+        warnings.simplefilter("ignore", category=FutureWarning)
+        if dynamo:
+            batch = torch.export.Dim("batch")
+            shape_args = {"dynamic_shapes": {n: {0: batch} for n in module.input_names}, "external_data": False,
+                          "verbose": False}
+        else:
+            shape_args = {"dynamic_axes": {n: {0: "batch"} for n in (*module.input_names, *module.output_names)}}
+        torch.onnx.export(module, dummy, str(tmp), input_names=list(module.input_names),
+                          output_names=list(module.output_names), opset_version=opset, dynamo=dynamo, **shape_args)
+    return module
+
+
+def moe_parity_inputs(module: OnnxMoE, obs: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
+    """Inputs for :class:`OnnxMoE` around the observations ``obs``: random look-ahead frames, candidate sets and
+    smoothed logits, and ages that hit both refresh and carry-over steps."""
+    rng = np.random.default_rng(seed + 1)
+    n, k = obs.shape[0], module.num_experts
+    future = rng.standard_normal((n, *module.future_shape))
+    norm = module.future_normalizer
+    if hasattr(norm, "mean"):
+        mean = norm.mean.detach().cpu().double().numpy().reshape(module.future_shape)
+        std = norm.std.detach().cpu().double().numpy().reshape(module.future_shape)
+        future = mean + 3.0 * std * future
+    cand = np.zeros((n, k))
+    for i in range(n):
+        cand[i, rng.choice(max(1, min(module.active, k)), size=min(module.top_k, module.active), replace=False)] = 1.0
+    f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+    return {"obs": f32(obs), "future": f32(future), "candidates": f32(cand),
+            "ema": f32(rng.standard_normal((n, k))), "age": f32(rng.integers(0, 3 * module.refresh_steps, (n, 1)))}
 
 
 def onnx_session(path: str | os.PathLike[str], threads: int = 1):  # -> onnxruntime.InferenceSession
@@ -118,6 +169,12 @@ def check_parity(module: nn.Module, path: str | os.PathLike[str], n: int = 256, 
     if obs is None:
         obs = 3.0 * np.random.default_rng(seed).standard_normal((n, obs_dim))
     obs = np.ascontiguousarray(obs, dtype=np.float32)
+    if isinstance(module, OnnxMoE):  # every output: the actions and the routing state fed back
+        feeds = moe_parity_inputs(module, obs, seed)
+        outs = sess.run(list(module.output_names), feeds)
+        with torch.no_grad():
+            refs = module.eval()(*(torch.from_numpy(feeds[k]) for k in module.input_names))
+        return max(float(np.max(np.abs(r.numpy() - o))) for r, o in zip(refs, outs, strict=True))
     (onnx_out,) = sess.run([OUTPUT_NAME], {INPUT_NAME: obs})
     with torch.no_grad():
         ref = module.eval()(torch.from_numpy(obs)).numpy()

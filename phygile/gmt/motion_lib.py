@@ -184,12 +184,18 @@ class UniformSampler:
             if groups is None or shares is None:
                 raise ValueError("groups and shares go together")
             self.set_group_shares(groups, shares)
+        self.initial_weights = self.weights.clone()  # as constructed (exact group shares): a schedule's base
 
     def set_weights(self, weights: torch.Tensor) -> None:
         w = torch.as_tensor(weights, dtype=torch.float64, device=self.lengths.device)
         if w.shape != self.weights.shape or bool((w < 0).any()) or not bool((w > 0).any()):
             raise ValueError(f"weights must be ({self.weights.numel()},), ≥ 0, not all zero")
         self.weights = w
+
+    def set_plain(self, weights: torch.Tensor) -> None:
+        """The per-clip weights a schedule (the level curriculum) sets: :meth:`set_weights` here; samplers that
+        reweight on top of them (adaptive sampling) keep them as their base."""
+        self.set_weights(weights)
 
     def set_group_shares(self, groups: Sequence[int], shares: Sequence[float]) -> None:
         """Per-clip weights so that clips of group ``g`` are drawn with probability ``shares[g]`` in all (clip ∝

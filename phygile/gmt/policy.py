@@ -1,8 +1,8 @@
 """The trained tracker as a file: ``policy.pt`` (actor state dict + how to rebuild it), ``weights_only=True``.
 
 The file is data: it names its actor class, but only classes in :data:`ACTOR_CLASSES` are ever built from it
-(a crafted file cannot make ``load_policy`` import arbitrary code); :func:`register_actor_class` adds a
-plug-in actor (e.g. a mixture-of-experts) explicitly.
+(a crafted file cannot make ``load_policy`` import arbitrary code): rsl-rl's MLP and the paper's
+mixture-of-experts (:class:`phygile.gmt.moe.MoEModel`); :func:`register_actor_class` adds a plug-in explicitly.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from phygile.core.checkpoint import save_checkpoint
 FORMAT = "phygile.gmt.policy/1"
 
 #: actor classes a ``policy.pt`` may name
-ACTOR_CLASSES: set[str] = {"rsl_rl.models:MLPModel", "rsl_rl.models.MLPModel", "MLPModel"}
+ACTOR_CLASSES: set[str] = {"rsl_rl.models:MLPModel", "rsl_rl.models.MLPModel", "MLPModel",
+                           "phygile.gmt.moe:MoEModel"}
 
 
 def register_actor_class(name: str) -> None:

@@ -53,7 +53,10 @@ from phygile.data.mirror import mirror_clip
 from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.adaptive import AdaptiveSampler, AdaptiveSamplingConfig
 from phygile.gmt.config import GMTConfig
+from phygile.gmt.curriculum import CurriculumConfig, LevelCurriculum, PostTrainingConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
+from phygile.gmt.expansion import RoutingMonitor, cold_start
+from phygile.gmt.moe import MoEConfig, MoEModel, route_width, scale_expert_steps
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
 from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
@@ -88,6 +91,10 @@ class GMTTrainConfig:
     stand_s: float = bounded(10.0, gt=0)
     # error-driven adaptive sampling and freeze-and-drop of the training clips (paper, GMT appendix; gmt/adaptive.py)
     adaptive_sampling: AdaptiveSamplingConfig = field(default_factory=AdaptiveSamplingConfig)
+    # Stage I level-wise curriculum (paper, GMT appendix; gmt/curriculum.py)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    # Stage II global soft post-training: the run's last iterations (paper, Methods; gmt/curriculum.py)
+    post_training: PostTrainingConfig = field(default_factory=PostTrainingConfig)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
     num_learning_epochs: int = bounded(5, ge=1)
@@ -110,6 +117,7 @@ class GMTTrainConfig:
     # networks
     actor_class: str = "rsl_rl.models:MLPModel"
     actor_kwargs: dict[str, Any] = field(default_factory=dict)  # extra constructor args of actor_class
+    moe: MoEConfig = field(default_factory=MoEConfig)  # the MoE actor's settings (when actor_class is MoEModel)
     actor_hidden_dims: tuple[int, ...] = (256, 128)
     critic_hidden_dims: tuple[int, ...] = (256, 128)
     activation: str = "elu"
@@ -133,6 +141,12 @@ class GMTTrainConfig:
             setattr(self, name, tuple(int(v) for v in getattr(self, name)))
         if not isinstance(self.adaptive_sampling, AdaptiveSamplingConfig):
             self.adaptive_sampling = AdaptiveSamplingConfig.from_params(self.adaptive_sampling)
+        if not isinstance(self.curriculum, CurriculumConfig):
+            self.curriculum = CurriculumConfig.from_params(self.curriculum)
+        if not isinstance(self.post_training, PostTrainingConfig):
+            self.post_training = PostTrainingConfig.from_params(self.post_training)
+        if not isinstance(self.moe, MoEConfig):
+            self.moe = MoEConfig.from_params(self.moe)
         if self.save_interval < 1:
             raise ValueError("train_gmt.save_interval must be >= 1")
 
@@ -144,8 +158,9 @@ class GMTTrainConfig:
 def runner_config(cfg: GMTTrainConfig) -> dict[str, Any]:
     """The rsl-rl 5.x ``OnPolicyRunner`` config dict (actor/critic/algorithm resolved by ``class_name``)."""
     dist = {"class_name": "GaussianDistribution", "init_std": cfg.init_noise_std, "std_type": "scalar"}
+    moe = cfg.moe.kwargs() if _is_moe(cfg.actor_class) else {}
     actor = {"class_name": cfg.actor_class, "hidden_dims": list(cfg.actor_hidden_dims), "activation": cfg.activation,
-             "obs_normalization": cfg.empirical_normalization, "distribution_cfg": dist, **cfg.actor_kwargs}
+             "obs_normalization": cfg.empirical_normalization, "distribution_cfg": dist, **moe, **cfg.actor_kwargs}
     critic = {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(cfg.critic_hidden_dims),
               "activation": cfg.activation, "obs_normalization": cfg.empirical_normalization}
     algorithm = {
@@ -267,6 +282,10 @@ def run_state(runner: OnPolicyRunner) -> dict[str, Any]:
     }
     if hasattr(env.sampler, "state_dict"):  # the adaptive sampler's file statistics
         state["sampler"] = env.sampler.state_dict()
+    if getattr(runner, "curriculum", None) is not None:  # the level curriculum's schedule
+        state["curriculum"] = runner.curriculum.state_dict()
+    if getattr(runner, "expansion", None) is not None:  # Stage II's routing record and expert additions
+        state["expansion"] = runner.expansion.state_dict()
     if torch.cuda.is_available() and torch.device(runner.device).type == "cuda":
         state["cuda_rng"] = torch.cuda.get_rng_state(torch.device(runner.device))
     return state
@@ -284,6 +303,14 @@ def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any]) -> None:
         if "sampler" not in state:
             raise ValueError("checkpoint has no adaptive sampler state (made without train_gmt.adaptive_sampling)")
         env.sampler.load_state_dict(state["sampler"])
+    if getattr(runner, "curriculum", None) is not None:
+        if "curriculum" not in state:
+            raise ValueError("checkpoint has no curriculum state (made without train_gmt.curriculum)")
+        runner.curriculum.load_state_dict(state["curriculum"])
+    if getattr(runner, "expansion", None) is not None:
+        if "expansion" not in state:
+            raise ValueError("checkpoint has no expert-addition state (made without post_training.expert_addition)")
+        runner.expansion.load_state_dict(state["expansion"])
     if "cuda_rng" in state:
         torch.cuda.set_rng_state(state["cuda_rng"], torch.device(runner.device))
 
@@ -295,21 +322,24 @@ def restart_episodes(runner: OnPolicyRunner) -> None:
     all envs (MuJoCo warm starts included) then never has to be saved for an exact resume.
     """
     runner.env.reset()
+    runner.alg.get_policy().reset()  # a mixture-of-experts actor's per-env routing restarts with the episodes
     runner.logger.cur_reward_sum.zero_()
     runner.logger.cur_episode_length.zero_()
 
 
 def scale_output_layer(actor: torch.nn.Module, scale: float) -> None:
-    """Multiply the weights of the actor's last ``Linear`` layer (the action mean) by ``scale`` and zero its bias."""
+    """Multiply the weights of the actor's output ``Linear`` layers (the action mean: one per expert of a
+    mixture-of-experts actor) by ``scale`` and zero their biases."""
     if scale == 1.0:
         return
     last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear) and m.out_features == NUM_DOF]
     if not last:
         raise ValueError("train_gmt.actor_output_init_scale: the actor has no Linear layer with 29 outputs")
     with torch.no_grad():
-        last[-1].weight.mul_(scale)
-        if last[-1].bias is not None:
-            last[-1].bias.zero_()
+        for layer in last:
+            layer.weight.mul_(scale)
+            if layer.bias is not None:
+                layer.bias.zero_()
 
 
 def termination_scale(cfg: GMTTrainConfig, iteration: int) -> float:
@@ -391,6 +421,40 @@ def select_clip_ids(difficulty_path: str | Path, levels: tuple[int, ...] | None,
     return sorted(ids)
 
 
+def clip_levels(difficulty_path: str | Path, clip_ids: list[str]) -> list[int]:
+    """The difficulty level of each clip id (``difficulty.parquet``; 0 for a clip without a label)."""
+    d = pd.read_parquet(difficulty_path, columns=["clip_id", "level"])
+    level = dict(zip(d["clip_id"].astype(str), d["level"].astype(int), strict=True))
+    return [int(level.get(c, 0)) for c in clip_ids]
+
+
+def learn_interval(cfg: GMTTrainConfig) -> int:
+    """Iterations per ``learn`` call: the checkpoint interval, and the check intervals of the curriculum and the
+    expert addition when they are on (their decisions fall between ``learn`` calls)."""
+    n = cfg.save_interval
+    if cfg.curriculum.enabled:
+        n = math.gcd(n, cfg.curriculum.check_interval)
+    if cfg.post_training.start_iteration is not None and cfg.post_training.expert_addition.enabled:
+        n = math.gcd(n, cfg.post_training.expert_addition.check_interval)
+    return n
+
+
+@torch.inference_mode()
+def routing_utilization(env: TrackingEnv, actor: MoEModel, steps: int) -> dict[str, list[float]]:
+    """{level: mean routing weight per expert} of a mixture-of-experts actor tracking ``env``'s clips
+    deterministically for ``steps`` steps from a full reset (level "0": clips without a label)."""
+    obs = env.reset()
+    actor.reset()
+    usage = torch.zeros(int(env.clip_levels.max()) + 1, actor.num_experts, dtype=torch.float64)
+    for _ in range(steps):
+        action = actor(obs)
+        usage.index_add_(0, env.clip_levels[env.clip].long().cpu(), actor.last_routing["weights"].cpu().double())
+        obs, _, _, _ = env.step(action)
+    total = usage.sum(-1)
+    return {str(lv): [round(float(v), 4) for v in usage[lv] / total[lv]] for lv in range(usage.shape[0])
+            if float(total[lv]) > 0}
+
+
 @torch.inference_mode()
 def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tensor], steps: int) -> dict[str, float]:
     """Run ``policy`` (deterministic: it must return the action mean) for ``steps`` steps from a full reset.
@@ -431,10 +495,76 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
 
 
 def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Callable[[TensorDict], torch.Tensor]:
+    actor.reset()  # from a full reset: no routing state carried over (mixture of experts)
+
     def act(obs: TensorDict) -> torch.Tensor:
         return actor(obs.to(device))  # stochastic_output=False: the mean
 
     return act
+
+
+def _is_moe(class_name: str) -> bool:
+    """Whether ``class_name`` names :class:`MoEModel` (or a subclass); an unresolvable name is not one."""
+    from rsl_rl.utils import resolve_class
+
+    try:
+        cls, _ = resolve_class({"class_name": class_name})
+    except (ImportError, AttributeError, ValueError):
+        return False
+    return isinstance(cls, type) and issubclass(cls, MoEModel)
+
+
+def stage2_start(cfg: GMTTrainConfig) -> int:
+    """First iteration of Stage II (post-training): ``post_training.start_iteration``; past the run without it."""
+    s2 = cfg.post_training.start_iteration
+    return cfg.iterations + 1 if s2 is None else int(s2)
+
+
+def stage_chunks(cfg: GMTTrainConfig, start: int) -> list[tuple[int, int]]:
+    """:func:`chunks` of the run from ``start``, also split where Stage II begins."""
+    s2 = min(stage2_start(cfg), cfg.iterations)
+    interval = learn_interval(cfg)
+    return chunks(start, s2, interval) + chunks(max(start, s2), cfg.iterations, interval)
+
+
+def apply_post_training(post: PostTrainingConfig, sampler: UniformSampler, actor: torch.nn.Module,
+                        monitor: RoutingMonitor | None = None, iteration: int = 0) -> None:
+    """Stage II, before ``learn`` from ``iteration``: every clip drawn as the sampler was built (unlabeled ones
+    included); a mixture-of-experts actor has its experts unlocked, no hard routing, the load-balancing and the
+    low-weight CE losses and, with a ``monitor``, the expert-addition check and the cold-start schedule."""
+    sampler.set_plain(sampler.initial_weights.clone())
+    if not isinstance(actor, MoEModel):
+        return
+    actor.release()
+    actor.balance_weight, actor.ce_weight = post.balance_weight, post.ce_weight
+    if monitor is None:
+        return
+    add = post.expert_addition
+    if monitor.last_check < 0:  # the first Stage-II interval starts the record
+        monitor.last_check = iteration
+    elif iteration - monitor.last_check >= add.check_interval and monitor.check(iteration) \
+            and int(actor.active) < actor.num_experts:
+        source = monitor.source_expert(int(actor.active))
+        monitor.record(iteration, actor.add_expert(source, add.cold_start_mass), source)
+    cap, scale = cold_start(add, monitor.additions, iteration, actor.num_experts)
+    actor.mass_cap.copy_(cap)
+    actor.lr_scale.copy_(scale)
+    actor.monitor = monitor.observe
+
+
+def apply_curriculum(curriculum: LevelCurriculum, iteration: int, sampler: UniformSampler, groups: list[int],
+                     actor: torch.nn.Module) -> None:
+    """Before ``learn`` from ``iteration``: the curriculum's promotion check, its pool weights on the clips of
+    group 0 (which keep their share of the draws; the standing reference keeps its own) and, for a
+    mixture-of-experts actor, the unlocked experts."""
+    curriculum.step(iteration)
+    base, initial = sampler._base().cpu(), sampler.initial_weights.cpu()
+    train = torch.tensor(groups) == 0
+    plain = initial.clone()
+    plain[train] = curriculum.weights(iteration, base)[train] * float((base * initial)[train].sum())
+    sampler.set_plain(plain.to(sampler.weights.device))
+    if isinstance(actor, MoEModel):
+        actor.unlock(curriculum.level)
 
 
 # -- policy file -------------------------------------------------------------------------------------------------
@@ -537,25 +667,40 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     clips = read_motions(motions_path, ids)
     if not clips:
         raise ValueError(f"no clips for levels {cfg.levels} (split {cfg.split}) in {difficulty_path}")
+    levels = clip_levels(difficulty_path, [c.clip_id for c in clips])
     if cfg.mirror_clips:  # mirror augmentation: the G1 is mirror-symmetric, so every mirrored clip is as feasible
         clips += [mirror_clip(robot, c, clip_id=f"{c.clip_id}~mirror") for c in clips]
+        levels += levels
     groups = [0] * len(clips)
-    if cfg.stand_share > 0:  # the standing reference: its own sampling share (group 1)
+    if cfg.stand_share > 0:  # the standing reference: its own sampling share (group 1), no level
         clips.append(standing_clip(robot, cfg.stand_s, gmt_cfg.motion.fps, gmt_cfg.default_dof(robot)))
         groups.append(1)
+        levels.append(0)
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
     action_scale = resolve_action_scale(cfg.action_scale, robot)
+    moe = _is_moe(cfg.actor_class)
+    # the mixture-of-experts actor's routing context (phygile.gmt.moe): each sample's clip level + routing slots
+    kw = {**cfg.moe.kwargs(), **cfg.actor_kwargs}
+    route = route_width(int(kw["num_experts"]) + int(kw["spare_experts"])) if moe else 0
 
-    def make_env(num_envs: int, seed: int, stand_share: float, adaptive: bool = False) -> TrackingEnv:
+    def make_env(num_envs: int, seed: int, stand_share: float, adaptive: bool = False,
+                 training: bool = False) -> TrackingEnv:
         shares, by_duration = (1.0 - stand_share, stand_share), gmt_cfg.motion.weight_by_duration
         # adaptive in training only: the evaluation envs draw as the plain sampler
-        sampler = (AdaptiveSampler(lib, cfg.adaptive_sampling, cfg.num_steps_per_env, by_duration, groups, shares)
+        sampler = (AdaptiveSampler(lib, cfg.adaptive_sampling, cfg.num_steps_per_env, by_duration, groups, shares,
+                                   strata=levels if cfg.curriculum.enabled else None)
                    if adaptive else UniformSampler(lib, by_duration, groups=groups, shares=shares))
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
-                           action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin)
+                           action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin,
+                           clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0)
 
     torch.manual_seed(cfg.seed)
-    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share, cfg.adaptive_sampling.enabled)
+    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share, cfg.adaptive_sampling.enabled, training=True)
+    curriculum = None
+    if cfg.curriculum.enabled:  # Stage I: levels unlock one by one; the pool covers group 0 (not the stand)
+        curriculum = LevelCurriculum(torch.tensor([lv if g == 0 else 0 for lv, g in zip(levels, groups, strict=True)]),
+                                     cfg.curriculum, seed=cfg.seed)
+        env.episode_hooks.append(curriculum.observe)
     eval_envs = cfg.eval_envs or cfg.num_envs
     eval_seed = cfg.seed + 10_000
     train_cfg = runner_config(cfg)
@@ -564,8 +709,17 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         runner = ResumableRunner(env, train_cfg, log_dir=str(ckpt_dir), device=cfg.device,
                                  update_threads=cfg.update_threads)
     runner.logger.git_status_repos = []  # no git diff of the environment into out_dir
+    runner.curriculum = curriculum  # type: ignore[attr-defined]  (saved with the checkpoints: run_state)
     actor = runner.alg.get_policy()
     scale_output_layer(actor, cfg.actor_output_init_scale)  # a resumed run loads its own weights below
+    if curriculum is not None and isinstance(actor, MoEModel):
+        actor.start_curriculum(curriculum.level)
+    monitor = None
+    if (isinstance(actor, MoEModel) and cfg.post_training.start_iteration is not None
+            and cfg.post_training.expert_addition.enabled):
+        monitor = RoutingMonitor(len(clips), actor.num_experts, actor.top_k, cfg.post_training.expert_addition)
+        scale_expert_steps(runner.alg.optimizer, actor)  # per-expert step sizes (the new expert's cold start)
+    runner.expansion = monitor  # type: ignore[attr-defined]  (saved with the checkpoints: run_state)
     baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
@@ -586,8 +740,12 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     MetricsWriter.bar = bar
     t0 = time.perf_counter()
     try:
-        for first, count in chunks(start, cfg.iterations, cfg.save_interval):
+        for first, count in stage_chunks(cfg, start):
             env.cfg = scaled_terminations(gmt_cfg, termination_scale(cfg, first))  # fixed per checkpoint interval
+            if first >= stage2_start(cfg):
+                apply_post_training(cfg.post_training, env.sampler, runner.alg.get_policy(), monitor, first)
+            elif curriculum is not None:
+                apply_curriculum(curriculum, first, env.sampler, groups, runner.alg.get_policy())
             restart_episodes(runner)
             runner.current_learning_iteration = first
             with quiet:
@@ -617,6 +775,17 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         "num_envs": cfg.num_envs,
         "last": {k: v for k, v in history[max(history)].items() if math.isfinite(v)} if history else {},
     }
+    if curriculum is not None:
+        metrics["curriculum"] = {"level": curriculum.level, "schedule": curriculum.schedule,
+                                 "promotions": curriculum.promotions}
+    if cfg.post_training.start_iteration is not None:
+        metrics["post_training_from"] = stage2_start(cfg)
+    if monitor is not None:  # the Stage-II expert count over time
+        metrics["expert_addition"] = {"additions": monitor.additions, "difficult_share": monitor.difficult_share()}
+    if isinstance(actor, MoEModel):  # which expert tracks which level (the evaluation env's clips)
+        metrics["routing"] = {"active_experts": int(actor.active), "max_level": int(actor.max_level),
+                              "utilization": routing_utilization(make_env(eval_envs, eval_seed, 0.0), actor,
+                                                                 cfg.eval_steps)}
     if isinstance(env.sampler, AdaptiveSampler):  # frozen / dropped files and the hardest ones
         rep = env.sampler.report([c.clip_id for c in clips])
         metrics["sampling"] = {**{k: rep[k] for k in ("iteration", "dropped", "frozen")}, "hardest": rep["clips"][:10]}
