@@ -272,7 +272,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   iterations: 200000
   save_interval: 1000
   seed: 0
-  levels: [1, 2]
+  levels: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]   # the curriculum unlocks them one by one (paper)
   exclude_levels: [11, 12]
   split: train
   include_unlabeled: true   # also the captionless real G1 Moves train clips (paper: Stage II mocap)
@@ -356,8 +356,8 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
     hard_route_prob: 0.8    # rho_hard (paper)
     ce_weight: 0.1          # lambda_CE in Stage I (no value in the paper)
     balance_weight: 0.0     # lambda_bal in Stage I (Stage II: post_training.balance_weight)
-    spare_experts: 2           # slots Stage II's expert addition may unlock (post_training.expert_addition)
-  actor_hidden_dims: [2048, 1024, 512]   # per expert once the MoE actor lands
+    spare_experts: 2        # slots Stage II's expert addition may unlock (post_training.expert_addition)
+  actor_hidden_dims: [2048, 1024, 512]   # per expert of the MoE (paper)
   critic_hidden_dims: [2048, 1024, 512]
   activation: elu
   action_scale: effort    # 0.25 * effort / kp per joint (mjlab)

@@ -353,7 +353,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
     hard_route_prob: 0.8    # rho_hard (paper)
     ce_weight: 0.1          # lambda_CE in Stage I (no value in the paper)
     balance_weight: 0.0     # lambda_bal in Stage I (Stage II: post_training.balance_weight)
-    spare_experts: 0           # slots Stage II's expert addition may unlock (post_training.expert_addition)
+    spare_experts: 0        # slots Stage II's expert addition may unlock (post_training.expert_addition)
   actor_hidden_dims: [256, 128]     # paper: [2048, 1024, 512]
   critic_hidden_dims: [256, 128]
   activation: elu

@@ -224,6 +224,9 @@ def test_onnx_export_matches_torch_and_the_rollout_routing(tmp_path, ema):
     module = export_policy_onnx(m, None, OBS, path)
     assert isinstance(module, OnnxMoE)
     assert check_parity(module, path, obs=random_observations(m, OBS)) < 1e-5
+    import onnx
+
+    assert onnx.load(str(path)).opset_import[0].version == 17  # the deployment opset, as the MLP's
     # the deployed graph, fed its own routing state back, acts as the torch actor does in a rollout
     sess = onnx_session(path)
     n = 6
@@ -244,3 +247,15 @@ def test_bad_settings_fail_at_construction():
         _model(k=2, top_k=3)
     with pytest.raises(ValueError, match="no \\(N, frames, dim\\) group 'fut'"):
         _model(future_group="fut")
+
+
+def test_training_envs_get_the_route_group_only_for_a_moe_actor():
+    from phygile.gmt.train import GMTTrainConfig, actor_route_width, runner_config
+
+    mlp = GMTTrainConfig()
+    assert actor_route_width(mlp) == 0 and "num_experts" not in runner_config(mlp)["actor"]
+    moe = GMTTrainConfig(actor_class="phygile.gmt.moe:MoEModel", moe={"num_experts": 3, "spare_experts": 1})
+    assert actor_route_width(moe) == route_width(4)
+    actor = runner_config(moe)["actor"]
+    assert actor["num_experts"] == 3 and actor["spare_experts"] == 1 and actor["top_k"] == 2
+    assert actor_route_width(GMTTrainConfig(actor_class="not.a.module:Thing")) == 0  # a plug-in: not a MoE

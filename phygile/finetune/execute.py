@@ -159,7 +159,8 @@ class Tracker:
         errs: list[np.ndarray] = []
         acts: list[np.ndarray] = []
         rows.append(snapshot())
-        self.actor.reset()  # a mixture-of-experts actor routes each batch afresh
+        if hasattr(self.actor, "reset"):  # a mixture-of-experts actor routes each batch afresh
+            self.actor.reset()
         with torch.inference_mode():
             for _ in range(horizon):
                 action = self.actor(obs)

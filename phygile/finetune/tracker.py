@@ -50,6 +50,7 @@ from phygile.gmt.train import (
     GMTTrainConfig,
     MetricsWriter,
     ResumableRunner,
+    actor_route_width,
     latest_checkpoint,
     resolve_action_scale,
     restart_episodes,
@@ -133,7 +134,8 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     def make_env(lib: MotionLibrary, groups: list[int], seed: int) -> TrackingEnv:
         sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration, groups=groups, shares=shares)
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
-                           action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin)
+                           action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin,
+                           route_width=actor_route_width(train_cfg))  # a MoE actor's routing replay (no levels)
 
     torch.manual_seed(cfg.seed)  # PPO's action sampling and minibatch order (a resumed run restores the state)
     lib0, groups0 = library([])

@@ -276,5 +276,14 @@ def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Do
     result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir,
                          action_scale=meta["action_scale"], action_origin=meta.get("action_origin", "default"))
     per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
-    table = f"# Motion tracking ({result['split']} split)\n\n" + markdown_table(result, POLICY_LABELS)
+    labels = {**POLICY_LABELS, "trained": policy_label(meta)}
+    table = f"# Motion tracking ({result['split']} split)\n\n" + markdown_table(result, labels)
     return result, per_clip, table
+
+
+def policy_label(meta: dict[str, Any]) -> str:
+    """The table label of a policy file: the tracker and its actor (MLP, or the mixture of experts with K)."""
+    cfg = meta.get("actor_cfg") or {}
+    if str(cfg.get("class_name", "")).endswith("MoEModel"):
+        return f"GMT (PPO, MoE K={int(cfg.get('num_experts', 0)) + int(cfg.get('spare_experts', 0))})"
+    return POLICY_LABELS["trained"]

@@ -206,7 +206,8 @@ def export_policy_file(policy_path: str | os.PathLike[str], out: str | os.PathLi
     obs_dim = int(sum(meta["obs_shapes"][g][0] for g in meta["obs_groups"]["actor"]))
     with atomic_path(out) as tmp:  # a policy that fails the parity check never reaches ``out``
         module = export_policy_onnx(actor, None, obs_dim, tmp)
-        parity = check_parity(module, tmp, obs=random_observations(actor, obs_dim))
+        n = 64 if isinstance(module, OnnxMoE) else 256  # the MoE graph gathers k expert matrices per sample
+        parity = check_parity(module, tmp, obs=random_observations(actor, obs_dim, n=n))
         if parity >= max_parity:
             raise ValueError(f"{out}: the ONNX graph differs from the torch policy by {parity:.2e} (>= {max_parity:g})")
     return {"obs_dim": obs_dim, "num_actions": int(meta["num_actions"]), "iteration": int(meta["iteration"]),

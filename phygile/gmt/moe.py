@@ -122,7 +122,8 @@ def cap_mass(weights: Tensor, cap: Tensor) -> Tensor:
     free = rest.sum(-1, keepdim=True)
     room = 1.0 - torch.where(limited, capped, torch.zeros_like(weights)).sum(-1, keepdim=True)
     scaled = torch.where(limited, capped, rest * room / free.clamp_min(1e-12))
-    return torch.where(limited.any(-1, keepdim=True) & (free > 0), scaled, weights)
+    any_limited = limited.to(weights.dtype).sum(-1, keepdim=True) > 0  # (ReduceSum: the graph keeps opset 17)
+    return torch.where(any_limited & (free > 0), scaled, weights)
 
 
 def hard_route(weights: Tensor, expert: Tensor) -> Tensor:
@@ -201,8 +202,9 @@ class MoEModel(MLPModel):
     ``num_experts`` K, ``top_k`` k, ``refresh_steps`` M, ``temperature`` τ, ``logit_ema`` (0: off; the EMA weight
     of the old value), ``latent_dim`` / ``encoder_channels`` (encoder), ``gate_hidden_dims``, ``active_experts``
     (unlocked at construction), ``max_level`` (the Stage-I curriculum level ``l_max``; 0: no hard routing),
-    ``hard_route_prob`` ρ_hard, ``ce_weight`` λ_CE, ``balance_weight`` λ_bal, and the observation groups
-    ``future_group`` / ``route_group``.
+    ``hard_route_prob`` ρ_hard, ``ce_weight`` λ_CE, ``balance_weight`` λ_bal, ``spare_experts`` (locked slots
+    Stage II's expert addition may unlock: :meth:`add_expert`), and the observation groups ``future_group`` /
+    ``route_group``.
     """
 
     def __init__(self, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str, output_dim: int,
@@ -345,7 +347,7 @@ class MoEModel(MLPModel):
             if route is not None and int(self.max_level) > 0:
                 bypass = hard_route_draw(levels, int(self.max_level), self.hard_route_prob,
                                          torch.rand(n, device=logits.device))
-                hard[bypass] = min(int(self.max_level), self.num_experts) - 1
+                hard[bypass] = min(int(self.max_level), self.base_experts) - 1  # never a spare slot
             if route is not None:
                 route[:, c0:c1] = cand.to(route.dtype)
                 route[:, c1] = (hard + 1).to(route.dtype)  # the hard-routed expert + 1 (0: the gate's mixture)
@@ -424,14 +426,37 @@ def scale_expert_steps(optimizer: torch.optim.Optimizer, actor: MoEModel) -> Non
     optimizer.register_step_post_hook(post)
 
 
+class StackedExperts(nn.Module):
+    """The K expert MLPs as stacked parameters; ``forward(x (N, in), idx (N, k))`` → (N, k, out): each sample
+    through the k experts it names (their weight matrices gathered per sample)."""
+
+    def __init__(self, experts: nn.ModuleList) -> None:
+        super().__init__()
+        layers = [[m for m in e if isinstance(m, nn.Linear)] for e in experts]
+        self.act = copy.deepcopy(next(m for m in experts[0] if not isinstance(m, nn.Linear)))
+        self.depth = len(layers[0])
+        for i in range(self.depth):
+            self.register_buffer(f"w{i}", torch.stack([ls[i].weight.detach() for ls in layers]).clone())
+            self.register_buffer(f"b{i}", torch.stack([ls[i].bias.detach() for ls in layers]).clone())
+
+    def forward(self, x: Tensor, idx: Tensor) -> Tensor:
+        h = x.unsqueeze(1).expand(-1, idx.shape[1], -1).unsqueeze(-1)  # (N, k, in, 1)
+        for i in range(self.depth):
+            h = torch.matmul(getattr(self, f"w{i}")[idx], h) + getattr(self, f"b{i}")[idx].unsqueeze(-1)
+            if i < self.depth - 1:
+                h = self.act(h)
+        return h.squeeze(-1)
+
+
 class OnnxMoE(nn.Module):
     """Deployable MoE: ``(obs, future, candidates, ema, age) → (actions, candidates_out, ema_out, age_out)``.
 
     The routing state is explicit and fed back step to step: ``candidates`` (N, K; 1 = in the set), ``ema``
     (N, K; the smoothed logits) and ``age`` (N, 1; steps since the episode started: set it to 0 at a reset, when
     ``candidates`` and ``ema`` are ignored). The candidates are refreshed when ``age % M == 0``, exactly as the
-    training rollout does. Every expert runs (dense; non-candidates weigh 0), so the graph has no
-    data-dependent shapes. Deterministic action (the mean), no hard routing.
+    training rollout does. Only the k candidate experts run: their weights are gathered from the stacked expert
+    parameters per sample (:class:`StackedExperts`; no data-dependent shapes, the cost of k MLPs at batch 1, the
+    deployment case). Deterministic action (the mean), no hard routing.
     """
 
     input_names = ("obs", "future", "candidates", "ema", "age")
@@ -442,7 +467,7 @@ class OnnxMoE(nn.Module):
         self.obs_normalizer = copy.deepcopy(model.obs_normalizer)
         self.future_normalizer = copy.deepcopy(model.future_normalizer)
         self.encoder, self.gate = copy.deepcopy(model.encoder), copy.deepcopy(model.gate)
-        self.experts = copy.deepcopy(model.experts)
+        self.experts = StackedExperts(model.experts)
         self.deterministic_output = (model.distribution.as_deterministic_output_module()
                                      if model.distribution is not None else nn.Identity())
         self.active, self.top_k, self.refresh_steps = int(model.active), model.top_k, model.refresh_steps
@@ -460,9 +485,8 @@ class OnnxMoE(nn.Module):
         refresh = torch.remainder(step, float(self.refresh_steps)) < 0.5
         cand = torch.where(refresh, topk_mask(ema, self.top_k).to(obs.dtype), candidates)  # float: ORT's Where
         w = cap_mass(candidate_weights(logits, cand > 0.5, self.temperature), self.mass_cap)
-        mean = w[:, :1] * self.experts[0](x)
-        for j in range(1, len(self.experts)):
-            mean = mean + w[:, j:j + 1] * self.experts[j](x)
+        idx = (w + cand).topk(self.top_k, dim=-1).indices  # the candidates first (fewer than k: weight-0 fillers)
+        mean = (w.gather(1, idx).unsqueeze(-1) * self.experts(x, idx)).sum(1)
         return self.deterministic_output(mean), cand, ema, step + 1
 
     def dummy_inputs(self, n: int = 2) -> tuple[Tensor, ...]:

@@ -93,7 +93,7 @@ class GMTTrainConfig:
     adaptive_sampling: AdaptiveSamplingConfig = field(default_factory=AdaptiveSamplingConfig)
     # Stage I level-wise curriculum (paper, GMT appendix; gmt/curriculum.py)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
-    # Stage II global soft post-training: the run's last iterations (paper, Methods; gmt/curriculum.py)
+    # Stage II global soft post-training from post_training.start_iteration on (paper, Methods; gmt/curriculum.py)
     post_training: PostTrainingConfig = field(default_factory=PostTrainingConfig)
     # PPO (paper, GMT appendix)
     num_steps_per_env: int = bounded(24, ge=1)
@@ -503,6 +503,15 @@ def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Ca
     return act
 
 
+def actor_route_width(cfg: GMTTrainConfig) -> int:
+    """Columns of the ``route`` group a training env needs for ``cfg``'s actor: a mixture-of-experts actor's
+    routing context (:func:`phygile.gmt.moe.route_width`), 0 for any other."""
+    if not _is_moe(cfg.actor_class):
+        return 0
+    kw = {**cfg.moe.kwargs(), **cfg.actor_kwargs}
+    return route_width(int(kw["num_experts"]) + int(kw["spare_experts"]))
+
+
 def _is_moe(class_name: str) -> bool:
     """Whether ``class_name`` names :class:`MoEModel` (or a subclass); an unresolvable name is not one."""
     from rsl_rl.utils import resolve_class
@@ -678,10 +687,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         levels.append(0)
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=cfg.device)
     action_scale = resolve_action_scale(cfg.action_scale, robot)
-    moe = _is_moe(cfg.actor_class)
-    # the mixture-of-experts actor's routing context (phygile.gmt.moe): each sample's clip level + routing slots
-    kw = {**cfg.moe.kwargs(), **cfg.actor_kwargs}
-    route = route_width(int(kw["num_experts"]) + int(kw["spare_experts"])) if moe else 0
+    route = actor_route_width(cfg)
 
     def make_env(num_envs: int, seed: int, stand_share: float, adaptive: bool = False,
                  training: bool = False) -> TrackingEnv:
