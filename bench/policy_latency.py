@@ -2,7 +2,9 @@
 
 Rows: the paper's actor (hidden [2048, 1024, 512]) and the CPU default ([256, 128]), both obs 616 → 29 actions,
 random weights + a fitted rsl-rl ``EmpiricalNormalization`` baked into the ONNX graph
-(:func:`phygile.gmt.export.export_policy_onnx`); plus ``models/gmt/policy.onnx`` when it exists (ONNX only).
+(:func:`phygile.gmt.export.export_policy_onnx`); the paper's mixture of experts at both sizes (K = 10 experts, top-2,
+:class:`phygile.gmt.moe.MoEModel`, random weights and fitted normalizers; its graph runs the 2 candidate experts
+only, fed its routing state at a carry-over step); plus ``models/gmt/policy.onnx`` when it exists (ONNX only).
 Each row times onnxruntime (CPU EP) and, as the baseline, the torch eager module that was exported.
 
 Run: ``.venv/bin/python bench/policy_latency.py [--iters 2000] [--warmup 200] [--threads 1]``.
@@ -23,7 +25,8 @@ import torch
 from rsl_rl.modules import EmpiricalNormalization
 from torch import nn
 
-from phygile.gmt.export import check_parity, export_policy_onnx, onnx_session
+from phygile.gmt.export import check_parity, export_policy_onnx, moe_parity_inputs, onnx_session, random_observations
+from phygile.gmt.moe import MoEModel
 
 OBS_DIM, ACT_DIM = 616, 29
 BUDGET_MS = 20.0
@@ -42,6 +45,20 @@ def build_actor(hidden: list[int], seed: int = 0) -> tuple[nn.Module, EmpiricalN
     norm = EmpiricalNormalization(OBS_DIM)
     norm.update(torch.randn(4096, OBS_DIM) * 2.0 + 1.0)
     return actor, norm.eval()
+
+
+def build_moe(hidden: list[int], experts: int = 10, top_k: int = 2, latent: int = 128) -> MoEModel:
+    """The MoE actor (all ``experts`` unlocked) with normalizers fitted on shifted/scaled Gaussian observations."""
+    from tensordict import TensorDict
+
+    torch.manual_seed(0)
+    obs = TensorDict({"policy": torch.randn(4096, OBS_DIM) * 2.0 + 1.0, "future": torch.randn(4096, 5, 65)},
+                     batch_size=[4096])
+    dist = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}
+    m = MoEModel(obs, {"actor": ["policy"]}, "actor", ACT_DIM, hidden, "elu", True, dist, num_experts=experts,
+                 top_k=top_k, latent_dim=latent, encoder_channels=latent, gate_hidden_dims=(2 * latent,))
+    m.update_normalization(obs)
+    return m.eval()
 
 
 def time_ms(fn: Callable[[], object], iters: int, warmup: int) -> np.ndarray:
@@ -81,6 +98,14 @@ def main() -> None:
             diff = check_parity(module, path, n=64)
             print(f"# {name}: {sum(p.numel() for p in module.parameters()) / 1e6:.2f} M params, parity {diff:.1e}")
             models.append((name, path, module))
+        for name, hidden in SIZES.items():
+            moe = build_moe(hidden)
+            path = Path(tmp) / f"moe{hidden[0]}.onnx"
+            module = export_policy_onnx(moe, None, OBS_DIM, path)
+            diff = check_parity(module, path, obs=random_observations(moe, OBS_DIM, n=16))
+            print(f"# moe K=10 top-2 {name}: {sum(p.numel() for p in moe.parameters()) / 1e6:.2f} M params, "
+                  f"parity {diff:.1e}")
+            models.append((f"moe {name.split()[0]} K10 top2", path, module))
         if TRAINED.exists():
             models.append((f"trained {TRAINED.name}", TRAINED, None))
 
@@ -88,13 +113,21 @@ def main() -> None:
 
         for name, path, module in models:
             sess = onnx_session(path, threads=args.threads)
-            feed = {sess.get_inputs()[0].name: obs}
+            if len(sess.get_inputs()) > 1 and module is None:
+                print(f"{name:<24} (a MoE graph without its torch module: timed in the moe rows)")
+                continue
+            if len(sess.get_inputs()) > 1:  # the MoE graph: its routing state at a step that keeps the candidates
+                feed = moe_parity_inputs(module, obs)
+                feed["age"][:] = 1.0
+                args_pt = tuple(torch.from_numpy(feed[k]) for k in module.input_names)
+            else:
+                feed, args_pt = {sess.get_inputs()[0].name: obs}, (x,)
             t_ort = time_ms(lambda s=sess, f=feed: s.run(None, f), args.iters, args.warmup)
             print(_row(name, "onnxruntime", t_ort))
             if module is None:
                 continue
             with torch.inference_mode():
-                t_pt = time_ms(lambda m=module: m(x), args.iters, args.warmup)
+                t_pt = time_ms(lambda m=module, a=args_pt: m(*a), args.iters, args.warmup)
             print(_row(name, "torch eager", t_pt), f"  torch/ort mean x{t_pt.mean() / t_ort.mean():.2f}")
 
 
