@@ -133,6 +133,8 @@ def _run(robot, files, out, iterations):
 def test_stage_one_promotes_unlocks_the_next_expert_and_resumes_exactly(robot, level_files, tmp_path):
     ref = _run(robot, level_files, tmp_path / "ref", 5)
     assert ref["curriculum"]["schedule"] == [1, 2] and ref["curriculum"]["level"] == 2
+    shares = [ref["last"][f"Routing/expert_{j}"] for j in range(2)]  # the routing curves (dvclive)
+    assert sum(shares) == pytest.approx(1.0) and min(shares) >= 0
     assert ref["curriculum"]["promotions"][0]["iteration"] == 2  # forced at max_iterations
     pol = torch.load(tmp_path / "ref" / "policy.pt", weights_only=True)
     assert int(pol["actor_state_dict"]["active"]) == 2 and int(pol["actor_state_dict"]["max_level"]) == 2

@@ -49,6 +49,17 @@ Tensor = torch.Tensor
 ACTION_ORIGINS = ("default", "reference")
 
 
+def routing_log(route: Tensor) -> dict[str, Tensor]:
+    """``Routing/expert_<j>``: expert j's share of the candidate slots over the envs (the ``route`` slots a MoE
+    actor filled, :mod:`phygile.gmt.moe`); empty while the slots are unfilled."""
+    cand = route[:, 2:-1]
+    total = cand.sum()
+    if float(total) <= 0:
+        return {}
+    share = cand.sum(0) / total
+    return {f"Routing/expert_{j}": share[j] for j in range(cand.shape[1])}
+
+
 class TrackingEnv(VecEnv):
     """Batched G1 motion tracking on :class:`MujocoBatchSim` (rsl-rl ``VecEnv``; see the module docstring).
 
@@ -224,6 +235,8 @@ class TrackingEnv(VecEnv):
         okf = ok.float()
         log["Metrics/mpjpe"] = (err * okf).sum() / okf.sum().clamp_min(1.0)
         log["Metrics/diverged"] = float(n_div)
+        if self.route_width > 0:  # the routing a MoE actor wrote into the observation it acted on (its curves)
+            log.update(routing_log(self._obs["route"]))
         for k, v in reasons.items():
             log[f"Termination/{k}"] = v.float().mean()
         if bool(dones.any()):
