@@ -43,8 +43,7 @@ from phygile.core.params import load_params, section
 from phygile.gmt import GMTConfig, MotionLibrary
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.moe import CLASS_NAME as MOE_CLASS
-from phygile.gmt.moe import route_width
-from phygile.gmt.train import GMTTrainConfig, ResumableRunner, _is_moe, resolve_action_scale, runner_config
+from phygile.gmt.train import GMTTrainConfig, ResumableRunner, actor_route_width, resolve_action_scale, runner_config
 from phygile.robot import G1
 from phygile.sim.randomization import DomainRandConfig
 
@@ -75,7 +74,7 @@ def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, floa
     torch.set_num_threads(max(1, cfg.torch_threads))
     torch.manual_seed(cfg.seed)
     lib = MotionLibrary(robot, _bench_clips(robot))
-    route = route_width(cfg.moe.num_experts) if _is_moe(cfg.actor_class) else 0  # the MoE's routing context
+    route = actor_route_width(cfg)  # the MoE's routing context (0 for the MLP)
     env = TrackingEnv(robot, lib, GMTConfig(), cfg.num_envs, DomainRandConfig(), seed=0, nthread=cfg.nthread,
                       action_scale=resolve_action_scale(cfg.action_scale, robot), route_width=route,
                       clip_levels=torch.ones(lib.num_clips))

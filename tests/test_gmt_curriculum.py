@@ -91,6 +91,16 @@ def test_curriculum_params_are_validated_with_their_dotted_key():
         GMTTrainConfig.from_params({"curriculum": {"patiense": 2}})
 
 
+def test_freeze_never_empties_a_level(robot, clips):  # noqa: F811
+    lib = MotionLibrary(robot, [clips[0], clips[1], clips[0], clips[1]])
+    cfg = AdaptiveSamplingConfig(enabled=True, freeze=True, freeze_error=0.1, freeze_min_attempts=1,
+                                 freeze_check_interval=1, freeze_iterations=5)
+    s = AdaptiveSampler(lib, cfg, 1, by_duration=False, strata=[1, 2, 2, 2])
+    s.observe(torch.tensor([0, 1, 2, 3]), torch.tensor([0.5, 0.5, 0.5, 0.01]), torch.ones(4, dtype=torch.bool))
+    assert s.frozen.tolist() == [False, True, True, False]  # level 1's only file kept; level 2's good file kept
+    assert float(s.probs[0]) > 0
+
+
 def test_adaptive_sampling_runs_inside_each_level_keeping_the_level_shares(robot, clips):  # noqa: F811
     lib = MotionLibrary(robot, [clips[0], clips[1], clips[0], clips[1]])
     s = AdaptiveSampler(lib, AdaptiveSamplingConfig(enabled=True, success_warmup_iterations=0), 1,
@@ -153,11 +163,11 @@ def test_stage_two_splits_the_run_and_releases_every_expert(robot, level_files, 
 
     cfg = replace(MOE, iterations=7, post_training=PostTrainingConfig(start_iteration=4, balance_weight=0.01))
     assert stage2_start(cfg) == 4
-    assert stage_chunks(cfg, 0) == [(0, 1), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (6, 1)]  # check_interval 1
+    assert stage_chunks(cfg, 0) == [(0, 1), (1, 2), (3, 1), (4, 1), (5, 2)]  # checkpoints every 2, split at 4
     long = replace(cfg, iterations=10, curriculum=replace(cfg.curriculum, check_interval=4), save_interval=4)
     assert stage_chunks(long, 0) == [(0, 1), (1, 3), (4, 1), (5, 4), (9, 1)]  # split at 4
-    assert stage_chunks(replace(cfg, iterations=3), 0) == [(0, 1), (1, 1), (2, 1)]  # ends before Stage II
-    assert stage_chunks(replace(MOE, iterations=5), 0) == [(0, 1), (1, 1), (2, 1), (3, 1), (4, 1)]  # no Stage II
+    assert stage_chunks(replace(cfg, iterations=3), 0) == [(0, 1), (1, 2)]  # ends before Stage II
+    assert stage_chunks(replace(MOE, iterations=5), 0) == [(0, 1), (1, 2), (3, 2)]  # no Stage II: the checkpoints
     motions, difficulty, features = level_files
     m = train_gmt(cfg, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / "s2",
                   features_dir=features)

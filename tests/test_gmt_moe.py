@@ -87,6 +87,10 @@ def test_ce_labels_are_level_minus_one_and_skip_unlabeled_and_locked():
     expected = torch.nn.functional.cross_entropy(mask_locked(logits, 2)[:2], torch.tensor([0, 1]))
     assert ce.item() == pytest.approx(expected.item())
     assert routing_ce(logits, torch.zeros(4), active=3).item() == 0.0
+    # with spare slots (K = 2 curriculum experts of 3 slots) level 3 is expert 2's, as hard routing sends it
+    ce_k = routing_ce(logits, levels, active=3, num_experts=2)
+    expected = torch.nn.functional.cross_entropy(logits[:3], torch.tensor([0, 1, 1]))
+    assert ce_k.item() == pytest.approx(expected.item())
 
 
 def test_load_balance_on_a_hand_made_batch():
@@ -145,6 +149,10 @@ def test_curriculum_masks_then_copies_the_previous_expert_on_promotion():
     assert int(m.active) == 4 and int(m.max_level) == 7
     m.release()
     assert int(m.active) == 4 and int(m.max_level) == 0
+    m2 = _model(k=3)
+    m2.start_curriculum(1)
+    m2.release()  # Stage II before Stage I reached K: the rest start as copies, as on promotions
+    assert all(torch.equal(a, b) for a, b in zip(m2.experts[2].parameters(), m2.experts[0].parameters(), strict=True))
 
 
 def test_rollout_writes_its_routing_and_the_update_replays_it_exactly():

@@ -18,7 +18,7 @@ scores samples exactly as it; without it the formula is the paper's.
 Freeze-and-drop: every ``check_interval`` iterations a file with ``n_i ≥ n_min`` and (``E_i ≥ τ_err`` or
 ``p̂_i ≤ τ_succ``) is frozen (never sampled) for ``freeze_iterations``; its ``n_i`` restarts, so after thawing it
 is judged on new attempts; the ``freezes_to_drop``-th freeze drops it for the rest of the run. A check never
-freezes the last active file. Other groups of clips (the standing reference) keep their exact sampling share and
+freezes the last active file of a stratum (with the curriculum: of a difficulty level). Other groups of clips (the standing reference) keep their exact sampling share and
 are neither scored nor frozen.
 
 The env reports ended episodes through :meth:`AdaptiveSampler.observe`, called once per control step (with the
@@ -195,8 +195,10 @@ class AdaptiveSampler(UniformSampler):
         c = self.cfg
         bad = self.active & self.seen & (self.attempts >= c.freeze_min_attempts) & (
             (self.error >= c.freeze_error) | (self.p_success <= c.freeze_success))
-        if bool(bad.any()) and not bool((self.active & ~bad).any()):  # never freeze the last active file
-            bad[int(torch.nonzero(bad)[0])] = False
+        for s in torch.unique(self.strata[self.active]).tolist():  # never freeze a stratum's last active file
+            part = self.active & (self.strata == s)
+            if bool((bad & part).any()) and not bool((part & ~bad).any()):
+                bad[int(torch.nonzero(bad & part)[0])] = False
         if not bool(bad.any()):
             return
         self.freezes[bad] += 1

@@ -145,9 +145,10 @@ def expert_labels(levels: Tensor, num_experts: int) -> Tensor:
     return torch.where(lab < 0, torch.full_like(lab, -1), lab.clamp(max=int(num_experts) - 1))
 
 
-def routing_ce(logits: Tensor, levels: Tensor, active: int) -> Tensor:
-    """Mean ``CE(G(z_t), l_i − 1)`` over the labeled samples whose expert is unlocked (0 when there are none)."""
-    labels = expert_labels(levels, logits.shape[-1])
+def routing_ce(logits: Tensor, levels: Tensor, active: int, num_experts: int | None = None) -> Tensor:
+    """Mean ``CE(G(z_t), l_i − 1)`` over the labeled samples whose expert is unlocked (0 when there are none);
+    levels above ``num_experts`` (K, the curriculum's experts, not the spare slots; default all) go to expert K."""
+    labels = expert_labels(levels, logits.shape[-1] if num_experts is None else num_experts)
     keep = (labels >= 0) & (labels < int(active))
     if not bool(keep.any()):
         return logits.sum() * 0.0
@@ -278,8 +279,9 @@ class MoEModel(MLPModel):
         self.max_level.fill_(int(level))
 
     def release(self) -> None:
-        """Stage II: the K experts unlocked (and any added since), no hard routing. Idempotent."""
-        self.active.fill_(max(self.base_experts, int(self.active)))
+        """Stage II: the K experts unlocked (those Stage I did not reach start as copies, as on a promotion; any
+        added since stay), no hard routing. Idempotent."""
+        self.unlock(self.base_experts)
         self.max_level.fill_(0)
 
     def add_expert(self, source: int, mass_cap: float) -> int:
@@ -379,7 +381,7 @@ class MoEModel(MLPModel):
         if torch.is_grad_enabled() and (self.ce_weight > 0 or self.balance_weight > 0):
             aux = logits.new_zeros(())
             if self.ce_weight > 0:
-                aux = aux + self.ce_weight * routing_ce(logits, levels, int(self.active))
+                aux = aux + self.ce_weight * routing_ce(logits, levels, int(self.active), self.base_experts)
             if self.balance_weight > 0:
                 aux = aux + self.balance_weight * load_balance(weights)
             mean = with_aux_loss(mean, aux)

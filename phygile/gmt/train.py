@@ -332,7 +332,8 @@ def scale_output_layer(actor: torch.nn.Module, scale: float) -> None:
     mixture-of-experts actor) by ``scale`` and zero their biases."""
     if scale == 1.0:
         return
-    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear) and m.out_features == NUM_DOF]
+    heads = actor.experts if isinstance(actor, MoEModel) else [actor]  # never the MoE's gate
+    last = [m for h in heads for m in h.modules() if isinstance(m, torch.nn.Linear) and m.out_features == NUM_DOF]
     if not last:
         raise ValueError("train_gmt.actor_output_init_scale: the actor has no Linear layer with 29 outputs")
     with torch.no_grad():
@@ -428,15 +429,27 @@ def clip_levels(difficulty_path: str | Path, clip_ids: list[str]) -> list[int]:
     return [int(level.get(c, 0)) for c in clip_ids]
 
 
-def learn_interval(cfg: GMTTrainConfig) -> int:
-    """Iterations per ``learn`` call: the checkpoint interval, and the check intervals of the curriculum and the
-    expert addition when they are on (their decisions fall between ``learn`` calls)."""
-    n = cfg.save_interval
-    if cfg.curriculum.enabled:
-        n = math.gcd(n, cfg.curriculum.check_interval)
-    if cfg.post_training.start_iteration is not None and cfg.post_training.expert_addition.enabled:
-        n = math.gcd(n, cfg.post_training.expert_addition.check_interval)
-    return n
+class IterationEnd:
+    """Env episode hook (called once per control step) that calls ``fn(next_iteration)`` at the last step of each
+    PPO iteration's rollout: the curriculum and the expert addition decide there, between rollouts, without cutting
+    episodes short (a ``learn`` call restarts every episode). :meth:`start` sets the iteration at a ``learn`` call.
+
+    A decision taken there also precedes that iteration's PPO update; the update still replays its rollout's
+    routing exactly: newly unlocked or added experts are in no stored candidate set, and the hard-routed expert is
+    stored per sample."""
+
+    def __init__(self, steps_per_iteration: int, fn: Callable[[int], None]) -> None:
+        self.steps, self.fn = int(steps_per_iteration), fn
+        self.iteration, self._step = 0, 0
+
+    def start(self, iteration: int) -> None:
+        self.iteration, self._step = int(iteration), 0
+
+    def __call__(self, clip: torch.Tensor, error: torch.Tensor, success: torch.Tensor) -> None:
+        self._step += 1
+        if self._step % self.steps == 0:
+            self.iteration += 1
+            self.fn(self.iteration)
 
 
 @torch.inference_mode()
@@ -449,7 +462,8 @@ def routing_utilization(env: TrackingEnv, actor: MoEModel, steps: int) -> dict[s
     for _ in range(steps):
         action = actor(obs)
         usage.index_add_(0, env.clip_levels[env.clip].long().cpu(), actor.last_routing["weights"].cpu().double())
-        obs, _, _, _ = env.step(action)
+        obs, _, dones, _ = env.step(action)
+        actor.reset(dones)
     total = usage.sum(-1)
     return {str(lv): [round(float(v), 4) for v in usage[lv] / total[lv]] for lv in range(usage.shape[0])
             if float(total[lv]) > 0}
@@ -466,10 +480,13 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
     number of diverged envs.
     """
     obs = env.reset()
+    ended = getattr(policy, "reset", None)  # a MoE actor: episodes that end start their routing afresh
     lengths: list[torch.Tensor] = []
     err_sum, rew_sum, fails, time_outs, diverged = 0.0, 0.0, 0, 0, 0
     for _ in range(steps):
         obs, rew, dones, extras = env.step(policy(obs))
+        if ended is not None:
+            ended(dones)
         err_sum += float(extras["mpjpe"].mean())
         rew_sum += float(rew.mean())
         fails += int(extras["terminated"].sum())
@@ -494,13 +511,22 @@ def evaluate_policy(env: TrackingEnv, policy: Callable[[TensorDict], torch.Tenso
     }
 
 
+class _Deterministic:
+    """The actor's mean action on ``device``; ``reset(dones)`` is the actor's (a MoE's per-env routing state)."""
+
+    def __init__(self, actor: torch.nn.Module, device: str | torch.device) -> None:
+        self.actor, self.device = actor, device
+        actor.reset()  # from a full reset: no routing state carried over
+
+    def __call__(self, obs: TensorDict) -> torch.Tensor:
+        return self.actor(obs.to(self.device))  # stochastic_output=False: the mean
+
+    def reset(self, dones: torch.Tensor) -> None:
+        self.actor.reset(dones)
+
+
 def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Callable[[TensorDict], torch.Tensor]:
-    actor.reset()  # from a full reset: no routing state carried over (mixture of experts)
-
-    def act(obs: TensorDict) -> torch.Tensor:
-        return actor(obs.to(device))  # stochastic_output=False: the mean
-
-    return act
+    return _Deterministic(actor, device)
 
 
 def actor_route_width(cfg: GMTTrainConfig) -> int:
@@ -532,15 +558,15 @@ def stage2_start(cfg: GMTTrainConfig) -> int:
 def stage_chunks(cfg: GMTTrainConfig, start: int) -> list[tuple[int, int]]:
     """:func:`chunks` of the run from ``start``, also split where Stage II begins."""
     s2 = min(stage2_start(cfg), cfg.iterations)
-    interval = learn_interval(cfg)
-    return chunks(start, s2, interval) + chunks(max(start, s2), cfg.iterations, interval)
+    return chunks(start, s2, cfg.save_interval) + chunks(max(start, s2), cfg.iterations, cfg.save_interval)
 
 
 def apply_post_training(post: PostTrainingConfig, sampler: UniformSampler, actor: torch.nn.Module,
                         monitor: RoutingMonitor | None = None, iteration: int = 0) -> None:
-    """Stage II, before ``learn`` from ``iteration``: every clip drawn as the sampler was built (unlabeled ones
+    """Stage II, at a ``learn`` call from ``iteration``: every clip drawn as the sampler was built (unlabeled ones
     included); a mixture-of-experts actor has its experts unlocked, no hard routing, the load-balancing and the
-    low-weight CE losses and, with a ``monitor``, the expert-addition check and the cold-start schedule."""
+    low-weight CE losses and, with a ``monitor``, the cold-start schedule of the added experts (their caps change
+    here only, so every PPO update replays the caps its rollout used)."""
     sampler.set_plain(sampler.initial_weights.clone())
     if not isinstance(actor, MoEModel):
         return
@@ -548,25 +574,33 @@ def apply_post_training(post: PostTrainingConfig, sampler: UniformSampler, actor
     actor.balance_weight, actor.ce_weight = post.balance_weight, post.ce_weight
     if monitor is None:
         return
-    add = post.expert_addition
     if monitor.last_check < 0:  # the first Stage-II interval starts the record
         monitor.last_check = iteration
-    elif iteration - monitor.last_check >= add.check_interval and monitor.check(iteration) \
-            and int(actor.active) < actor.num_experts:
-        source = monitor.source_expert(int(actor.active))
-        monitor.record(iteration, actor.add_expert(source, add.cold_start_mass), source)
-    cap, scale = cold_start(add, monitor.additions, iteration, actor.num_experts)
+    cap, scale = cold_start(post.expert_addition, monitor.additions, iteration, actor.num_experts)
     actor.mass_cap.copy_(cap)
     actor.lr_scale.copy_(scale)
     actor.monitor = monitor.observe
 
 
+def add_expert_if_due(post: PostTrainingConfig, monitor: RoutingMonitor, actor: MoEModel, iteration: int) -> None:
+    """Stage II, at the end of the rollout before ``iteration``: the expert-addition check every
+    ``check_interval`` iterations; a new expert starts with its capped mass and the cold-start step sizes."""
+    add = post.expert_addition
+    if monitor.last_check < 0 or iteration - monitor.last_check < add.check_interval:
+        return
+    if monitor.check(iteration) and int(actor.active) < actor.num_experts:
+        source = monitor.source_expert(int(actor.active))
+        monitor.record(iteration, actor.add_expert(source, add.cold_start_mass), source)
+        actor.lr_scale.copy_(cold_start(add, monitor.additions, iteration, actor.num_experts)[1])
+
+
 def apply_curriculum(curriculum: LevelCurriculum, iteration: int, sampler: UniformSampler, groups: list[int],
-                     actor: torch.nn.Module) -> None:
-    """Before ``learn`` from ``iteration``: the curriculum's promotion check, its pool weights on the clips of
-    group 0 (which keep their share of the draws; the standing reference keeps its own) and, for a
-    mixture-of-experts actor, the unlocked experts."""
-    curriculum.step(iteration)
+                     actor: torch.nn.Module, step: bool = True) -> None:
+    """Before ``iteration``: the curriculum's promotion check (``step``; a ``learn`` call only re-applies the
+    state), its pool weights on the clips of group 0 (which keep their share of the draws; the standing reference
+    keeps its own) and, for a mixture-of-experts actor, the unlocked experts."""
+    if step:
+        curriculum.step(iteration)
     base, initial = sampler._base().cpu(), sampler.initial_weights.cpu()
     train = torch.tensor(groups) == 0
     plain = initial.clone()
@@ -726,6 +760,18 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         monitor = RoutingMonitor(len(clips), actor.num_experts, actor.top_k, cfg.post_training.expert_addition)
         scale_expert_steps(runner.alg.optimizer, actor)  # per-expert step sizes (the new expert's cold start)
     runner.expansion = monitor  # type: ignore[attr-defined]  (saved with the checkpoints: run_state)
+
+    def iteration_end(iteration: int) -> None:  # between two rollouts (IterationEnd)
+        policy = runner.alg.get_policy()
+        if iteration >= stage2_start(cfg):
+            if monitor is not None and isinstance(policy, MoEModel):
+                add_expert_if_due(cfg.post_training, monitor, policy, iteration)
+        elif curriculum is not None:
+            apply_curriculum(curriculum, iteration, env.sampler, groups, policy)
+
+    hook = IterationEnd(cfg.num_steps_per_env, iteration_end)
+    if curriculum is not None or monitor is not None:
+        env.episode_hooks.append(hook)
     baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
@@ -750,8 +796,9 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
             env.cfg = scaled_terminations(gmt_cfg, termination_scale(cfg, first))  # fixed per checkpoint interval
             if first >= stage2_start(cfg):
                 apply_post_training(cfg.post_training, env.sampler, runner.alg.get_policy(), monitor, first)
-            elif curriculum is not None:
-                apply_curriculum(curriculum, first, env.sampler, groups, runner.alg.get_policy())
+            elif curriculum is not None:  # the state as decided at the end of the last rollout (or restored)
+                apply_curriculum(curriculum, first, env.sampler, groups, runner.alg.get_policy(), step=False)
+            hook.start(first)
             restart_episodes(runner)
             runner.current_learning_iteration = first
             with quiet:
