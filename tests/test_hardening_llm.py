@@ -16,6 +16,7 @@ import pytest
 from fake_llm import FakeLLM, Reply, isolate_env, label, serve
 
 from phygile.data.motion import Caption, MotionClip, write_motions
+import phygile.label.llm as llm_module
 from phygile.label.backends import LLMFallbackError, make_backend
 from phygile.label.llm import ChatClient, ChatConfig, LLMCircuitOpenError, LLMError, LLMReplyError, LLMRequestError
 from phygile.label.stage import run_label
@@ -124,6 +125,17 @@ def test_slow_headers_are_cut_at_the_request_deadline(server: FakeLLM, tmp_path:
     with pytest.raises(LLMRequestError, match="request_deadline_s"):
         client.complete(MESSAGES)
     assert time.monotonic() - start < 2.0  # unbounded: 3 s
+
+
+def test_deadline_is_named_when_the_socket_timeout_wins_the_race(server: FakeLLM, tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """The socket timeout is min(timeout_s, request_deadline_s): it can fire before the watchdog's timer
+    thread. Simulated deterministically with a timer that never fires: the error still names the deadline."""
+    monkeypatch.setattr(llm_module._Watchdog, "_fire", lambda self: None)
+    server.default = Reply(delay_s=2.0)
+    client = make_client(server.url, tmp_path, timeout_s=0.3, request_deadline_s=0.3, max_requests_per_item=1)
+    with pytest.raises(LLMRequestError, match="request_deadline_s"):
+        client.complete(MESSAGES)
 
 
 @pytest.mark.parametrize("send_length", [True, False])

@@ -135,6 +135,23 @@ def test_wave_side_words(robot, seed):
     assert all(("left" if side == "right" else "right") not in c.text for c in clip.captions)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_knee_raise_lifts_the_named_knee_on_one_stance_leg(robot, seed):
+    """knee_raise: the named knee rises ≥ 0.15 m, its foot leaves the floor, the other foot stays planted."""
+    clip, meta = _clip(robot, "knee_raise", seed=seed, seconds=4.0)
+    side = meta["params"][0]["side"]
+    up, stance = (0, 1) if side == "left" else (1, 0)
+    kin = forward_kinematics(robot, clip.qpos)
+    knees = [robot.body_id(n) for n in ("left_knee_link", "right_knee_link")]
+    rise = kin.xpos[:, knees, 2] - kin.xpos[0, knees, 2]
+    assert rise[:, up].max() > 0.15 and rise[:, stance].max() < 0.05
+    assert meta["contact"][:, stance].all() and not meta["contact"][:, up].all()
+    err = _foot_errors(robot, clip, meta)
+    assert err[:, stance].max() < 3e-3 and err[:, up].max() < 0.03
+    assert all(side in c.text for c in clip.captions)
+    assert all(("left" if side == "right" else "right") not in c.text for c in clip.captions)
+
+
 def _foot_errors(robot, clip, meta):
     kin = forward_kinematics(robot, clip.qpos)
     bids = [robot.body_id(n) for n in ("left_ankle_roll_link", "right_ankle_roll_link")]

@@ -208,10 +208,18 @@ class _Watchdog:
         self._sockets: list[socket.socket] = []
         self._timer = threading.Timer(seconds, self._fire)
         self._timer.daemon = True
+        self._start = 0.0
 
     def __enter__(self) -> _Watchdog:
+        self._start = time.monotonic()
         self._timer.start()
         return self
+
+    @property
+    def expired(self) -> bool:
+        """The deadline has passed, whether or not the timer thread has fired yet (the socket timeout, set to
+        the same deadline, can win that race: its error is then reported as the deadline's)."""
+        return self.fired or time.monotonic() - self._start >= self.seconds
 
     def __exit__(self, *exc: object) -> None:
         self._timer.cancel()
@@ -433,15 +441,15 @@ class ChatClient:
                 with self._opener.open(request, timeout=min(self.cfg.timeout_s, self.cfg.request_deadline_s)) as r:
                     body = self._read_body(r)
             except urllib.error.HTTPError as e:
-                if watchdog.fired:
+                if watchdog.expired:
                     raise self._deadline_error() from None
                 raise self._http_error(e) from None
             except (OSError, http.client.HTTPException) as e:  # URLError, timeouts, resets, cut-off reads
-                if watchdog.fired:
+                if watchdog.expired:
                     raise self._deadline_error() from None
                 reason = getattr(e, "reason", None) or e
                 raise _Retryable(self._redact(f"{type(e).__name__}: {reason}")) from None
-            if watchdog.fired:  # a close-delimited body may have been cut short
+            if watchdog.expired:  # a close-delimited body may have been cut short
                 raise self._deadline_error()
             return body
 

@@ -19,6 +19,8 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
     "raise_arms": ("{s} raises {arms} {mode}", "{s} lifts {arms} {mode}", "{s} puts {arms} {mode}"),
     "wave": ("{s} waves {poss} {side} hand", "{s} waves hello with the {side} hand", "{s} raises {poss} {side} hand and waves"),
     "clap": ("{s} claps hands", "{s} claps", "{s} claps both hands together"),
+    "knee_raise": ("{s} raises {poss} {side} knee {count}", "{s} lifts the {side} knee up to the waist",
+                   "{s} stands on one leg and brings the {side} knee up", "{s} balances with the {side} knee raised"),
     "bow": ("{s} bows forward", "{s} bends forward at the waist", "{s} leans forward in a bow"),
     "walk": ("{s} walks forward {adv}", "{s} strolls forward {adv}", "{s} moves forward {adv}",
              "{s} walks {adv} in a straight line"),
@@ -62,7 +64,7 @@ POS: dict[str, str] = {w: t for t, ws in {
     "NUM": "two three 90 135 180 360 1 2 3",
     "VERB": "walk stroll move stand raise lift put wave clap bow bend lean squat do turn rotate shuffle "
             "step lunge jog run sprint jump hop kick leap crouch stay kneel go spin dance climb swim flap "
-            "pretend make fly is be",
+            "pretend make fly is be bring balance",
 }.items() for w in ws.split()}
 LEMMA = {"walks": "walk", "strolls": "stroll", "moves": "move", "stands": "stand", "raises": "raise",
          "lifts": "lift", "puts": "put", "waves": "wave", "claps": "clap", "bows": "bow", "bends": "bend",
@@ -74,7 +76,8 @@ LEMMA = {"walks": "walk", "strolls": "stroll", "moves": "move", "stands": "stand
          "makes": "make", "flying": "fly", "standing": "stand", "hands": "hand", "arms": "arm",
          "legs": "leg", "knees": "knee", "feet": "foot", "stairs": "stair", "degrees": "degree",
          "strokes": "stroke", "times": "time", "squats.": "squat", "swimming": "swim",
-         "his": "his", "their": "their"}
+         "his": "his", "their": "their", "brings": "bring", "balances": "balance",
+         "raised": "raise"}
 POS.update({"his": "PRON", "their": "PRON", "its": "PRON", "her": "PRON"})
 
 

@@ -167,6 +167,32 @@ def b_circle(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tup
                "full": abs(rate) * (sec - 2.0) > 2 * np.pi}
 
 
+def b_knee_raise(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
+    """Stand on one leg and raise the other knee towards the waist, 1–3 times (taxonomy: lift a knee, level 2)."""
+    side = int(rng.integers(2))  # the knee that rises
+    other = 1 - side
+    p = neutral_plan(st, fps, sec, "knee_raise")
+    home = p.foot_pos[0, side].copy()
+    h = float(rng.uniform(0.18, 0.30))  # ankle lift; the thigh nears horizontal at the top
+    reach = np.array([home[0] + 0.2 + 0.5 * h, home[1]])
+    t0, t_end = 0.3, sec - 0.3
+    reps = int(rng.integers(1, 4))
+    while reps > 1 and (t_end - t0 - 0.5) / reps < 1.1:
+        reps -= 1
+    rep = (t_end - t0 - 0.5) / reps
+    shift = envelope(p.t, t0, t_end, 0.5)
+    p.pelvis_pos[:, 1] += 0.8 * p.foot_pos[0, other, 1] * shift
+    p.pelvis_pos[:, 2] -= 0.02 * shift
+    for k in range(reps):
+        ta = t0 + 0.5 + k * rep
+        lift, hold = 0.35 * rep, 0.3 * rep
+        move_foot(p, side, ta, ta + lift, reach, 0.0, -0.2, z=home[2] + h)
+        move_foot(p, side, ta + lift + hold, ta + 2 * lift + hold, home[:2], 0.0, 0.0, z=home[2])
+        p.contact[(p.t > ta) & (p.t < ta + 2 * lift + hold), side] = False
+    upper.raise_arms(p, (0, 1), 0.0, float(rng.uniform(0.2, 0.5)), shift)
+    return p, {"side": SIDES[side], "count": reps}
+
+
 # ---- levels 5–7: locomotion + dynamic --------------------------------------------------------------
 def b_backward(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     v = float(rng.uniform(0.3, 0.6))
@@ -377,6 +403,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
     Family("wave", 1, 6.0, "wave", b_wave),
     Family("clap", 1, 3.0, "clap", b_clap),
     Family("bow", 2, 3.0, "bow", b_bow),
+    Family("knee_raise", 2, 3.0, "raise knee", b_knee_raise, 2.6),
     Family("walk", 2, 14.0, "walk forward", b_walk, 2.6),
     Family("squat", 3, 4.0, "squat", b_squat, 2.2),
     Family("turn", 3, 4.0, "turn in place", b_turn, 2.6),
