@@ -10,9 +10,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from phygile.gmt.config import ROUTE_SLOTS, route_width
 from phygile.gmt.moe import (
     LOCKED,
-    ROUTE_SLOTS,
     MoEModel,
     OnnxMoE,
     candidate_weights,
@@ -21,7 +21,6 @@ from phygile.gmt.moe import (
     hard_route_draw,
     load_balance,
     mask_locked,
-    route_width,
     routing_ce,
     topk_mask,
     with_aux_loss,

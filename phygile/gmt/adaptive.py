@@ -36,7 +36,7 @@ from typing import Any
 import torch
 
 from phygile.core.params import bounded, from_params
-from phygile.gmt.motion_lib import MotionLibrary, UniformSampler
+from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, check_weights
 
 Tensor = torch.Tensor
 _EPS = 1e-6  # the paper's ϵ (in p̂ and in log(r + ϵ))
@@ -180,10 +180,7 @@ class AdaptiveSampler(UniformSampler):
     def set_plain(self, weights: Tensor) -> None:
         """New plain per-clip weights (e.g. a curriculum's pool and level shares; 0 = not drawn), then the
         adaptive weights on top of them."""
-        w = torch.as_tensor(weights, dtype=torch.float64)
-        if w.shape != self._plain.shape or bool((w < 0).any()) or not bool((w > 0).any()):
-            raise ValueError(f"plain weights must be ({self._plain.numel()},), ≥ 0, not all zero")
-        self._plain = w
+        self._plain = check_weights(weights, self._plain.numel(), self._plain.device)
         self._reweight()
 
     # -- freeze-and-drop ------------------------------------------------------------------------------------
@@ -210,7 +207,7 @@ class AdaptiveSampler(UniformSampler):
     # -- probabilities --------------------------------------------------------------------------------------
     def _reweight(self) -> None:
         """Per-clip weights of the adaptive group from the scores; the group shares stay exact."""
-        base = self._base()
+        base = self.base
         active = self.active
         if not bool(active.any()):  # (cannot happen: a check keeps one file) nothing adaptive to draw
             return

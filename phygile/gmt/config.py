@@ -49,6 +49,16 @@ DEFAULT_POSE: dict[str, float] = {
 #: Values per command frame: joint pos 29, joint vel 29, root pos 3, root quat 4.
 FRAME_DIM = 2 * NUM_DOF + 3 + 4
 
+#: columns of the env's optional ``route`` observation (a mixture-of-experts actor's routing context,
+#: :mod:`phygile.gmt.moe`): the clip's level, the clip's index, then the slots the actor fills
+ROUTE_LEVEL, ROUTE_CLIP, ROUTE_SLOTS = 0, 1, 2
+
+
+def route_width(num_experts: int) -> int:
+    """Columns of the ``route`` observation for ``num_experts`` expert slots: level, clip index, candidate
+    mask (one per slot), hard-routed expert + 1 (0: none)."""
+    return ROUTE_SLOTS + int(num_experts) + 1
+
 
 @dataclass
 class MotionConfig:

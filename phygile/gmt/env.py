@@ -36,7 +36,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from phygile.gmt.config import GMTConfig, GMTIndices
+from phygile.gmt.config import ROUTE_CLIP, ROUTE_LEVEL, ROUTE_SLOTS, GMTConfig, GMTIndices
 from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, tracking_errors
 from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
 from phygile.robot.g1 import G1, NUM_DOF
@@ -52,7 +52,7 @@ ACTION_ORIGINS = ("default", "reference")
 def routing_log(route: Tensor) -> dict[str, Tensor]:
     """``Routing/expert_<j>``: expert j's share of the candidate slots over the envs (the ``route`` slots a MoE
     actor filled, :mod:`phygile.gmt.moe`); empty while the slots are unfilled."""
-    cand = route[:, 2:-1]
+    cand = route[:, ROUTE_SLOTS:-1]
     total = cand.sum()
     if float(total) <= 0:
         return {}
@@ -187,8 +187,8 @@ class TrackingEnv(VecEnv):
                                    generator=self.generator)
         if self.route_width > 0:  # routing context: the clip's level and index, then slots the actor fills
             route = torch.zeros(self.num_envs, self.route_width, device=self.device)
-            route[:, 0] = self.clip_levels[self.clip]
-            route[:, 1] = self.clip.to(route.dtype)
+            route[:, ROUTE_LEVEL] = self.clip_levels[self.clip]
+            route[:, ROUTE_CLIP] = self.clip.to(route.dtype)
             obs["route"] = route
         return TensorDict(obs, batch_size=[self.num_envs], device=self.device)
 

@@ -19,7 +19,7 @@ An rsl-rl 5.x actor class (``train_gmt.actor_class: phygile.gmt.moe:MoEModel``) 
   rsl-rl's PPO runs unchanged): ``λ_CE · CE(G(z_t), l_i − 1)`` over labeled samples (Stage I; paper
   ``L_route``) and ``λ_bal · K Σ_j f_j p̄_j`` (Stage II load balancing; paper ``L_bal``).
 
-Routing context travels with each sample (the env's ``route`` group, :func:`route_width`): the clip's difficulty
+Routing context travels with each sample (the env's ``route`` group, :func:`phygile.gmt.config.route_width`): the clip's difficulty
 level (0: unlabeled / unknown) and index, then slots the actor fills *during the rollout* with the
 candidate mask it routed through and the hard-routed expert, so that PPO's update recomputes the very mixture the
 action was sampled from (the ratio π_new / π_old is exact) while the weights stay differentiable. Without a
@@ -40,6 +40,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from phygile.core.params import bounded, from_params
+from phygile.gmt.config import ROUTE_CLIP, ROUTE_LEVEL, ROUTE_SLOTS
 
 Tensor = torch.Tensor
 #: the name ``train_gmt.actor_class`` uses for this actor
@@ -79,16 +80,6 @@ class MoEConfig:
         d = asdict(self)
         d["gate_hidden_dims"] = list(self.gate_hidden_dims)
         return d
-
-
-#: columns of the ``route`` group: the clip's level, the clip's index, then the slots the actor fills
-ROUTE_LEVEL, ROUTE_CLIP, ROUTE_SLOTS = 0, 1, 2
-
-
-def route_width(num_experts: int) -> int:
-    """Columns of the env's ``route`` observation for ``num_experts`` expert slots: level, clip index, candidate
-    mask (one per slot), hard-routed expert + 1 (0: none)."""
-    return ROUTE_SLOTS + int(num_experts) + 1
 
 
 # -- routing: small pure functions over a batch -------------------------------------------------------------------

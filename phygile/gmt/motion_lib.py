@@ -166,6 +166,15 @@ class MotionSampler(Protocol):
         ...
 
 
+def check_weights(weights: torch.Tensor | Sequence[float], n: int, device: torch.device | str) -> torch.Tensor:
+    """``weights`` as (n,) float64 on ``device``; raises unless all are ≥ 0 and not all zero (a sampler's
+    per-clip weights)."""
+    w = torch.as_tensor(weights, dtype=torch.float64, device=device)
+    if w.shape != (n,) or bool((w < 0).any()) or not bool((w > 0).any()):
+        raise ValueError(f"per-clip weights must be ({n},), ≥ 0, not all zero")
+    return w
+
+
 class UniformSampler:
     """Clip ∝ duration (or uniform over clips) × optional per-clip weights; start frame uniform.
 
@@ -187,10 +196,7 @@ class UniformSampler:
         self.initial_weights = self.weights.clone()  # as constructed (exact group shares): a schedule's base
 
     def set_weights(self, weights: torch.Tensor) -> None:
-        w = torch.as_tensor(weights, dtype=torch.float64, device=self.lengths.device)
-        if w.shape != self.weights.shape or bool((w < 0).any()) or not bool((w > 0).any()):
-            raise ValueError(f"weights must be ({self.weights.numel()},), ≥ 0, not all zero")
-        self.weights = w
+        self.weights = check_weights(weights, self.weights.numel(), self.lengths.device)
 
     def set_plain(self, weights: torch.Tensor) -> None:
         """The per-clip weights a schedule (the level curriculum) sets: :meth:`set_weights` here; samplers that
@@ -208,7 +214,7 @@ class UniformSampler:
             raise ValueError(f"group ids must lie in [0, {len(shares)}) (one share each), got {sorted(set(g.tolist()))}")
         if any(not math.isfinite(v) or v < 0 for v in shares):
             raise ValueError(f"shares must be finite and >= 0, got {list(shares)}")
-        base = self._base()
+        base = self.base
         present = [k for k in range(len(shares)) if bool((g == k).any()) and shares[k] > 0]
         if not present:
             self.set_weights(torch.ones_like(self.weights))
@@ -219,12 +225,15 @@ class UniformSampler:
             w[g == k] = shares[k] / total / base[g == k].sum()
         self.set_weights(w)
 
-    def _base(self) -> torch.Tensor:
+    @property
+    def base(self) -> torch.Tensor:
+        """(N,) float64 draw weight of each clip before the per-clip weights: its length in frames − 1 when
+        drawing ∝ duration, else 1."""
         return (self.lengths - 1).clamp_min(1).to(torch.float64) if self.by_duration else torch.ones_like(self.weights)
 
     @property
     def probs(self) -> torch.Tensor:
-        p = self._base() * self.weights
+        p = self.base * self.weights
         return p / p.sum()
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:

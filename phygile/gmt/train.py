@@ -52,11 +52,11 @@ from phygile.core.progress import progress
 from phygile.data.mirror import mirror_clip
 from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.adaptive import AdaptiveSampler, AdaptiveSamplingConfig
-from phygile.gmt.config import GMTConfig
+from phygile.gmt.config import GMTConfig, route_width
 from phygile.gmt.curriculum import CurriculumConfig, LevelCurriculum, PostTrainingConfig
 from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
 from phygile.gmt.expansion import RoutingMonitor, cold_start
-from phygile.gmt.moe import MoEConfig, MoEModel, route_width, scale_expert_steps
+from phygile.gmt.moe import MoEConfig, MoEModel, scale_expert_steps
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
 from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
@@ -531,7 +531,7 @@ def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Ca
 
 def actor_route_width(cfg: GMTTrainConfig) -> int:
     """Columns of the ``route`` group a training env needs for ``cfg``'s actor: a mixture-of-experts actor's
-    routing context (:func:`phygile.gmt.moe.route_width`), 0 for any other."""
+    routing context (:func:`phygile.gmt.config.route_width`), 0 for any other."""
     if not _is_moe(cfg.actor_class):
         return 0
     kw = {**cfg.moe.kwargs(), **cfg.actor_kwargs}
@@ -601,7 +601,7 @@ def apply_curriculum(curriculum: LevelCurriculum, iteration: int, sampler: Unifo
     keeps its own) and, for a mixture-of-experts actor, the unlocked experts."""
     if step:
         curriculum.step(iteration)
-    base, initial = sampler._base().cpu(), sampler.initial_weights.cpu()
+    base, initial = sampler.base.cpu(), sampler.initial_weights.cpu()
     train = torch.tensor(groups) == 0
     plain = initial.clone()
     plain[train] = curriculum.weights(iteration, base)[train] * float((base * initial)[train].sum())
