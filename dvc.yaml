@@ -132,6 +132,7 @@ stages:
       - data/processed/motions.parquet
       - data/raw/synth
       - tests/data/human_captions.csv
+      - tests/data/human_captions_dev_v3.csv
       - tests/data/human_captions_holdout.csv
       - tests/data/human_captions_holdout_v2.csv
       - phygile/__init__.py

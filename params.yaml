@@ -87,7 +87,8 @@ label:
   exclude_levels: [11, 12]  # marked excluded for GMT training (kept in the table)
   human_eval:                # free-form captions written by people, with levels (reported separately)
     human_dev: tests/data/human_captions.csv              # written alongside the lexicon
-    human_holdout: tests/data/human_captions_holdout.csv  # written independently, never used for tuning
+    human_dev_v3: tests/data/human_captions_dev_v3.csv     # independent annotator, then used for tuning
+    human_holdout: tests/data/human_captions_holdout.csv  # written alongside the code, never used for tuning
     human_holdout_v2: tests/data/human_captions_holdout_v2.csv  # independent (issue #16), never tuned on
   llm:
     base_url: https://api.deepseek.com/v1

@@ -15,8 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 from fake_llm import FakeLLM, Reply, isolate_env, label, serve
 
-from phygile.data.motion import Caption, MotionClip, write_motions
 import phygile.label.llm as llm_module
+from phygile.data.motion import Caption, MotionClip, write_motions
 from phygile.label.backends import LLMFallbackError, make_backend
 from phygile.label.llm import ChatClient, ChatConfig, LLMCircuitOpenError, LLMError, LLMReplyError, LLMRequestError
 from phygile.label.stage import run_label

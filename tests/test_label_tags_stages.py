@@ -24,7 +24,7 @@ CAPTIONS = {
     "c4": ["a person swims in the air"],
     "c5": ["a person walks forward", "a man walks"],
 }
-TRUTH = {"c0": 1, "c1": 2, "c2": 6, "c3": 11, "c4": 12, "c5": 2}
+TRUTH = {"c0": 1, "c1": 3, "c2": 7, "c3": 11, "c4": 12, "c5": 3}
 
 
 @pytest.fixture

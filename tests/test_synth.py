@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 
 from phygile.core.io import read_json
-from phygile.data.synth import FAMILIES, SynthConfig, composite_level, generate_clip, read_csv_clip, synthesize
+from phygile.data.synth import (
+    FAMILIES,
+    SynthConfig,
+    chain_level,
+    composite_level,
+    generate_clip,
+    read_csv_clip,
+    synthesize,
+)
 from phygile.data.synth.captions import parse_line
 from phygile.data.synth.ik import safe_limits
 from phygile.robot.floor import SOLE_POINT
@@ -27,6 +35,9 @@ def test_composite_rule():
     assert composite_level([4, 4, 4]) == 4
     assert composite_level([6, 2, 1]) == 7
     assert composite_level([7, 1, 1]) == 7
+    assert chain_level(["walk", "stand", "wave"]) == 3  # R22: standing still is no primitive
+    assert chain_level(["walk", "jump", "walk"]) == 6  # R14: walking again adds none
+    assert chain_level(["walk", "squat", "wave"]) == 4
     assert composite_level([9, 2, 2]) == 10
 
 
@@ -60,7 +71,8 @@ def test_library_files_and_manifest(library, robot):
             assert text and toks and all(p.isupper() for _, p in toks) and 0 <= start <= end
     comp = [m for m in manifest.values() if m["family"] == "composite"]
     assert {len(m["segments"]) for m in comp} == {2, 3}
-    assert any(m["level"] == 4 for m in comp)
+    # R13 / R14 / R22 over distinct families: walk 3 + wave; squat 2 + clap + turn 2 (three primitives, +1)
+    assert {tuple(m["components"]): m["level"] for m in comp} == {("walk", "wave"): 3, ("squat", "clap", "turn"): 3}
     assert metrics["num_clips"] == cfg.num_clips
     assert metrics["penetration_mm"] < 1.0 and metrics["skating_ratio"] < 0.02
     assert metrics["floating_stance_mm"] < 1.0

@@ -107,7 +107,7 @@ class LLMBackend:
         )
 
     def label_many(self, items: Sequence[Item]) -> list[DifficultyLabel]:
-        replies = self.client.map_json([_messages("difficulty_v1", caps) for _, caps in items], LABEL_SCHEMA)
+        replies = self.client.map_json([_messages("difficulty_v2", caps) for _, caps in items], LABEL_SCHEMA)
         out = []
         for (cid, caps), rep in zip(items, replies, strict=True):
             if isinstance(rep, Exception):

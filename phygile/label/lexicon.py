@@ -81,6 +81,7 @@ _TOKEN_RE = re.compile(r"[a-z0-9]+|[,;.!?:&]")
 PHRASES: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("back", "and", "forth"), ("backandforth",)), (("forth", "and", "back"), ("backandforth",)),
     (("to", "and", "fro"), ("backandforth",)), (("up", "and", "down"), ("upanddown",)),
+    (("hands", "on"), ("handson",)), (("hand", "on"), ("handson",)),
     (("on", "the", "spot"), ("in", "place")), (("on", "one", "spot"), ("in", "place")),
     (("over", "and", "over"), ("repeatedly",)), (("again", "and", "again"), ("repeatedly",)),
     (("time", "and", "again"), ("repeatedly",)), (("time", "after", "time"), ("repeatedly",)),
@@ -210,32 +211,39 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
           "arm stretch", "stretching (arms / shoulders)"),
     _spec("sway", 2, (0.15, 0.1, 0.2, 0.0), False, "sway; rock; shift * weight; weight shift; lean; wobble in place; wiggle; jiggle;"
-          "shake * hip|hips|body|booty; twist * torso|waist|upper|body|trunk|hip|hips; twist; side bend; bend * side|sideway;"
-          "rotate * torso|trunk|upper body", "swaying / leaning / torso twist in place (rule R2)"),
+          "shake * hip|hips|body|booty; hula hoop", "swaying / leaning / weight shift in place (rule R2)"),
+    _spec("twist", 2, (0.15, 0.1, 0.2, 0.0), False, "twist * torso|waist|upper|body|trunk|hip|hips; twist; side bend;"
+          "bend * side|sideway; rotate * torso|trunk|upper body", "torso twist / side bend in place (rule R2)"),
+    _spec("mime", 1, (0.1, 0.05, 0.05, 0.0), False, "",
+          "a mimed structure / infeasible action while standing (rule R20; set by the rulebook, no pattern)"),
     # --- Easy: basic locomotion and bending (2–4)
     _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
           "bow; bend|lean * forward|over|down|backward|back|sideway; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
     _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
-          "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground", "picking something up"),
+          "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground;"
+          "lift * box|weight|object|bag|dumbbell|barbell|kettlebell; deadlift", "picking something up / lifting a load (R18)"),
     _spec("throw", 1, (0.3, 0.3, 0.2, 0.0), True, "throw; toss; pitch; hurl; bowl; catch; roll * ball", "throwing"),
-    _spec("walk", 2, (0.2, 0.2, 0.3, 0.0), False,
-          f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away; {_LOCO_M} in place;"
-          "take * step; step forward; march in place; walk in place; lumber; plod; approach; cross; stomp; hike; proceed;"
-          "advance; leave; exit; enter; continue forward", "walking forward"),
+    _spec("step", 2, (0.15, 0.15, 0.25, 0.0), False,
+          f"{_LOCO_M}|stomp|stamp in place; march in place; walk in place; step in place; mark time; step forward",
+          "stepping / marching in place, one or two single steps (rules R2, R15, R17)"),
+    _spec("walk", 3, (0.2, 0.2, 0.3, 0.0), False,
+          f"{_LOCO}; {_LOCO_M} forward|ahead|straight|across|along|toward|away;"
+          "take * step; lumber; plod; approach; cross; stomp; hike; proceed;"
+          "advance; leave; exit; enter; continue forward", "walking forward (rule R3)"),
     _spec("odd_gait", 4, (0.4, 0.3, 0.45, 0.0), False,
           f"{_ODD}; {_ODD} forward|across|along|ahead|around; on tiptoe|tiptoes|toe|toes; creep forward; creep along;"
           "crouch walk; crouched walk; walk * crouch|crouched|hunched; heel to toe; heel toe; walk * like * zombie|drunk|penguin|robot|duck;"
           "zombie walk; stiff legged; limp * leg; drag * leg|foot; stumble forward|along|across|around|ahead;"
           "drunken walk|stagger", "altered gait: limp, stagger, tiptoe, sneak, zombie walk (rule R4)"),
-    _spec("squat", 3, (0.3, 0.2, 0.35, 0.0), False,
+    _spec("squat", 2, (0.3, 0.2, 0.35, 0.0), False,
           "squat; squat down; deep knee bend; bend * knee; do * squat; lower * hips; horse stance|stand|pose;"
           "horse ride|riding stance; sumo stance|squat|pose; goblet squat; wall sit", "squatting (also a squat stance)"),
-    _spec("turn", 3, (0.3, 0.2, 0.35, 0.0), True,
+    _spec("turn", 2, (0.3, 0.2, 0.35, 0.0), True,
           "turn; turn around; turn * around; rotate; pivot; about face; face the other way; turn back;"
           "turn in place; rotate in place; turn|rotate|pivot|spin * full|complete|whole circle|turn|rotation;"
           "turn|rotate|pivot * circle|360|circles; turn|rotate|twist|pivot * to face * backward|back|behind|away|around;"
           "face backward|behind|away|the other way; face the opposite direction", "turning in place"),
-    _spec("sidestep", 3, (0.3, 0.25, 0.4, 0.0), True,
+    _spec("sidestep", 4, (0.3, 0.25, 0.4, 0.0), True,
           f"sidestep; side step; shuffle to the left|right|side; {_LOCO_M} * sideway|sideways|laterally; shuffle * side; side shuffle; sideway;"
           f"{_LOCO_M} * side to side; side to side; step to the left|right; step left|right; strafe; {_LOCO_M} * to the side;"
           "take * step * to the side|sideway|left|right; lateral * step|shuffle|walk; laterally; grapevine;"
@@ -247,7 +255,7 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("walk_backward", 5, (0.45, 0.45, 0.5, 0.0), False,
           f"{_LOCO_M}|back * backward|reverse|backwards; back up; step back; backward; retreat; back away; backpedal; back pedal;"
           "walk in reverse; moonwalk backward", "walking backwards"),
-    _spec("lunge", 5, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing; warrior pose|stance|position|one|two|three|1|2|3; lunge pose|stance",
+    _spec("lunge", 2, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing; warrior pose|stance|position|one|two|three|1|2|3; lunge pose|stance",
           "lunging (also a lunge pose)"),
     _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
           "jog; jog in place; run in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog; high knee;"
@@ -258,20 +266,25 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "knee up; lift|raise * leg; tree pose; stork stand|pose; flamingo pose|stand; arabesque; crane pose",
           "balancing on one leg (also a one-leg pose)"),
     _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
-          "run; sprint; dash; rush; race; run fast|quickly; run forward|across|around|away; charge;"
+          "run; dash; rush; race; run fast|quickly; run forward|across|around|away; charge;"
           "bolt; flee; scurry; gallop; hurry", "running"),
+    _spec("sprint", 7, (0.6, 0.75, 0.65, 0.0), False,
+          "sprint; full speed; top speed; full sprint; all out; as fast as * can|possible; flat out",
+          "sprinting / running at full speed (rules R7, R16)"),
     _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
-          "jump; jump up; jump in place; jump|hop|bounce up and down; hop; hop * forward|along|across|ahead; bounce; spring; jumping jack; star jump;"
+          "jump; jump up; jump in place; jump|hop|bounce up and down; hop; jump|hop * forward|along|across|ahead|onward; bounce; spring; jumping jack; star jump;"
+          "jump|jumping|flying|jumped kick;"
           "skip; jump rope; skip rope; vertical jump; tuck jump; bunny hop; pogo; hopscotch", "jumping / hopping / skipping"),
-    _spec("kick", 6, (0.55, 0.6, 0.7, 0.0), True,
-          "kick; swing|fling|throw * leg|foot; high kick; jump|jumping|flying|jumped kick; roundhouse; front kick; side kick; karate kick;"
-          "kick * ball; punt", "kicking (library level 6; rulebook R5 says 5)"),
+    _spec("kick", 5, (0.55, 0.6, 0.7, 0.0), True,
+          "kick; swing|fling|throw * leg|foot; high kick; roundhouse; front kick; side kick; karate kick;"
+          "kick * ball; punt", "kicking, not spinning or jumping (rule R5)"),
     _spec("jump_forward", 7, (0.65, 0.75, 0.75, 0.0), False,
-          "jump|spring|bound * forward|ahead|across|far|distance|onward|along; long jump; broad jump; leap;"
-          "jump|hop * backward|sideway|sideways|laterally|back; jump|hop * side to side; jump * half turn|180|halfway;"
+          "spring|bound * forward|ahead|across|far|distance|onward|along; jump * far|distance; long jump; broad jump; leap;"
+          "long|broad|standing jump forward|ahead|across|onward;"
+          "jump|hop|skip * backward|sideway|sideways|laterally|back; jump|hop * side to side; jump|hop to the side|left|right; jump * half turn|180|halfway;"
           "bound; jump * gap; triple jump; standing jump", "jumping forward"),
     # --- Hard (8–10)
-    _spec("crouch", 8, (0.6, 0.5, 0.7, 0.0), False,
+    _spec("crouch", 2, (0.6, 0.5, 0.7, 0.0), False,
           "crouch; duck; duck under; hunch down; get low; stay low; crouch down; low crouch; squat low", "crouching low"),
     _spec("kneel", 8, (0.6, 0.45, 0.7, 0.0), True,
           "kneel; kneel down; on * knee|knees; get|go down on * knee; genuflect; drop to * knee; propose",
@@ -284,20 +297,31 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "sit back on * heel|heels",
           "sitting on the floor (also the splits)"),
     _spec("lie_down", 8, (0.6, 0.4, 0.55, 0.0), False,
-          "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl; push up; pushup;"
-          "plank; sit up; situp; push|sit ups; get|stand|rise up from|off * floor|ground; fall; fall down; trip;"
-          "roll over; log roll; roll; roll on * ground|floor|side|back; roll * side to side;"
-          "collapse; stumble", "low posture / getting up / falling / log roll (rule R8)"),
+          "lie; lie down; lie on * back|side|ground|floor|stomach; recline; sprawl;"
+          "get|stand|rise up from|off * floor|ground; fall; fall down; trip; collapse; stumble",
+          "lying down / getting up from the floor / falling (rule R8)"),
+    _spec("push_up", 8, (0.6, 0.4, 0.6, 0.0), False,
+          "push up; pushup; plank; sit up; situp; push|sit ups; crunch; mountain climber",
+          "floor exercise: push-ups, sit-ups, plank (rule R8)"),
+    _spec("log_roll", 8, (0.6, 0.45, 0.55, 0.0), False,
+          "roll over; log roll; roll; roll on * ground|floor|side|back; roll * side to side",
+          "rolling over while lying (rule R8)"),
     _spec("spin", 9, (0.75, 0.7, 0.85, 0.0), True,
           "spin; twirl; pirouette; whirl; spin around; fast spin; spin in place;"
-          "turn round and round; turn around and around; spin quickly; twirl around;"
-          "pirouette * toe; spin|spinning|turning|tornado|360|spin hook kick; spinning * kick; jump * 360|full turn|full spin|full rotation|full circle;"
-          "360 jump", "spinning fast (also a spinning kick, a jump with a full turn)"),
-    _spec("dance", 10, (0.85, 0.75, 0.8, 0.0), False,
-          "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; breakdance; moonwalk; tap dance;"
+          "turn round and round; turn around and around; spin quickly; twirl around; pirouette * toe",
+          "spinning fast (rule R9)"),
+    _spec("spin_kick", 9, (0.75, 0.75, 0.85, 0.0), True,
+          "spin|spinning|turning|tornado|360|spin hook kick; spinning * kick", "a spinning kick (rule R9)"),
+    _spec("jump_spin", 9, (0.75, 0.8, 0.85, 0.0), False,
+          "jump * 360|full turn|full spin|full rotation|full circle; 360 jump", "a jump with a full turn (rule R9)"),
+    _spec("dance", 9, (0.85, 0.75, 0.8, 0.0), False,
+          "dance; waltz; tango; salsa; ballet; boogie; groove; disco; hip hop; moonwalk; tap dance;"
           "cha cha; foxtrot; rumba; samba; macarena; shimmy; twerk; jive; swing dance; do * dance; dance move;"
-          "floss; cha cha cha; headspin; head spin; spin on * head|back; windmill on; do the worm|robot; the worm;"
-          "bboy; b boy; krump; vogue; zumba; jitterbug; charleston", "dancing (also breakdance moves)"),
+          "floss; cha cha cha; do the worm|robot; the worm; krump; vogue; zumba; jitterbug; charleston",
+          "dancing, any named dance or dance move (rule R9)"),
+    _spec("breakdance", 10, (0.95, 0.85, 0.95, 0.0), False,
+          "breakdance; break dance; breakdancing; headspin; head spin; spin on * head|back; windmill; windmill on;"
+          "bboy; b boy; power move; flare", "breakdancing (rule R10)"),
     _spec("cartwheel", 10, (0.9, 0.8, 0.95, 0.0), True,
           "cartwheel; cart wheel; do * cartwheel; round off; roundoff; handspring; handstand; hand stand;"
           "walk|move|balance on * hand|hands; headstand; head stand; kip up; back walkover; walkover",
@@ -307,6 +331,7 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "back tuck; aerial; butterfly kick; butterfly twist", "flip / aerial (butterfly kick)"),
     _spec("roll", 9, (0.8, 0.65, 0.8, 0.0), True,
           "forward roll; backward roll; back roll; front roll; roll forward|backward; somersault; backward somersault;"
+          "forward|backward|front|back roll on * floor|ground|mat|grass; roll forward|backward on * floor|ground|mat|grass;"
           "forward somersault; tumble; barrel roll; dive roll; shoulder roll; do * roll",
           "rolling on the ground"),
     # --- Incompatible: external structure (11)
@@ -327,11 +352,10 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "balance beam"),
     _spec("prop", 11, (0.5, 0.5, 0.5, 1.0), True,
           "chair; bench; sofa; couch; bed; doorway; push * cart|door|box|wall|object|table;"
-          "pull * rope|door|cart|object; carry; lift * box|weight|object|bag; swing on; ride; bike; bicycle;"
+          "pull * rope|door|cart|object; swing on; ride; bike; bicycle;"
           "skateboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar; sit; sit down; take a seat;"
           "have a seat; seat; stool; hang from|on; hang; pull ups; pullup; pullups; do * pull up|pullup|chin up; chin ups;"
-          "drive; treadmill; seesaw; trampoline; hula hoop; row * boat|canoe|kayak; rowing machine; dumbbell; barbell;"
-          "kettlebell; ride * horse; horseback; pommel horse; rocking horse; on * horse;"
+          "drive; treadmill; seesaw; trampoline; row * boat|canoe|kayak; rowing machine; ride * horse; horseback; pommel horse; rocking horse; on * horse;"
           "open * door; close * door", "external structure / prop"),
     # --- Infeasible under gravity (12)
     _spec("skate", 12, (0.7, 0.6, 0.8, 1.0), False,
@@ -402,15 +426,17 @@ def compiled_patterns() -> tuple[Pattern, ...]:
 #: action (one primitive): "walks up the stairs" is stairs, "raises a hand and waves" is wave,
 #: "squats down and stands up" is squat.
 ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
-    "circle": "walk turn sidestep",
-    "walk_backward": "walk circle",
-    "sidestep": "walk",
-    "lunge": "walk stand_up",
-    "jog": "walk run circle sidestep walk_backward",
-    "run": "walk circle sidestep walk_backward",
-    "odd_gait": "walk crouch circle",
-    "jump": "walk",
-    "jump_forward": "jump walk run",
+    "circle": "walk turn sidestep step",
+    "walk_backward": "walk circle step",
+    "sidestep": "walk step",
+    "lunge": "walk stand_up step",
+    "jog": "walk run circle sidestep walk_backward step",
+    "run": "walk circle sidestep walk_backward step",
+    "sprint": "walk run jog circle sidestep walk_backward step",
+    "breakdance": "dance spin turn crouch lie_down roll log_roll",
+    "odd_gait": "walk crouch circle step",
+    "jump": "walk step",
+    "jump_forward": "jump walk run sprint step",
     "kick": "balance raise_arm",
     "wave": "raise_arm",
     "clap": "raise_arm",
@@ -418,22 +444,27 @@ ABSORBS: dict[str, frozenset[str]] = {k: frozenset(v.split()) for k, v in {
     "squat": "stand_up bow",
     "pick_up": "bow",
     "crouch": "squat stand_up bow",
-    "kneel": "walk stand_up crouch bow",
-    "crawl": "kneel crouch walk",
-    "sit": "walk bow",
-    "prop": "walk bow squat",
-    "lie_down": "sit walk",
+    "kneel": "walk stand_up crouch bow step",
+    "crawl": "kneel crouch walk step",
+    "sit": "walk bow step",
+    "prop": "walk bow squat step",
+    "lie_down": "sit walk step",
     "spin": "turn circle",
+    "spin_kick": "turn spin kick",
+    "jump_spin": "jump turn spin",
+    "push_up": "lie_down",
+    "log_roll": "lie_down",
     "sway": "sidestep",
-    "dance": "sidestep wave raise_arm sway clap turn walk jump kick stretch gesture",
-    "cartwheel": "jump turn raise_arm walk",
-    "backflip": "jump turn roll",
-    "roll": "crouch lie_down",
-    "stairs": "walk run jog balance platform",
-    "platform": "walk jump balance",
-    "obstacle": "walk balance jump jump_forward run platform",
-    "beam": "walk balance",
-    "swim": "raise_arm gesture stretch walk",
+    "twist": "turn",
+    "dance": "sidestep wave raise_arm sway clap turn walk jump kick stretch gesture step",
+    "cartwheel": "jump turn raise_arm walk step",
+    "backflip": "jump turn roll jump_spin",
+    "roll": "crouch lie_down log_roll",
+    "stairs": "walk run jog balance platform step",
+    "platform": "walk jump balance step",
+    "obstacle": "walk balance jump jump_forward run platform step",
+    "beam": "walk balance step",
+    "swim": "raise_arm gesture stretch walk step",
     "fly": "gesture raise_arm jump run stretch",
 }.items()}
 
@@ -600,7 +631,7 @@ def _absorbs(a: str, b: str) -> bool:
 
 #: Gaits that absorb a knee lift of the same sentence: "marches in place lifting the knees high" is a
 #: march (walk), not a one-leg balance task.
-KNEE_GAITS = frozenset({"walk", "jog", "run"})
+KNEE_GAITS = frozenset({"walk", "step", "jog", "run"})
 
 
 def _knee_gait(gait: ActionHit, other: ActionHit) -> bool:
@@ -657,7 +688,7 @@ VAGUE_MANY = frozenset(lemma(w) for w in (
     "round", "number", "bunch", "repeated", "lot", "various"))
 #: Locomotion whose "back and forth" / "up and down" (the hall) is two legs.
 TWO_LEG_CUES = frozenset({"backandforth", "upanddown"})
-TWO_LEG_TAGS = frozenset({"walk", "jog", "run", "sidestep", "crawl", "walk_backward", "jump", "jump_forward"})
+TWO_LEG_TAGS = frozenset({"walk", "jog", "run", "sprint", "sidestep", "crawl", "walk_backward", "jump", "jump_forward"})
 #: Actions whose stated count is of revolutions within one action ("spins around three times" is one spin).
 REVOLUTIONS = frozenset({"spin"})
 #: Units of a continuous gait, never repetitions of it ("a few steps" is one walk).
@@ -748,39 +779,55 @@ PATH_WORDS = frozenset(lemma(w) for w in (
 DIRECTION_WORDS = frozenset(lemma(w) for w in "sideways sideway laterally backward reverse side".split())
 _BACKWARD_WORDS = frozenset(lemma(w) for w in "backward reverse".split())
 #: Gaits a turn can reverse (R16: "walks forward, turns around and walks back" is one walk with a path).
-REVERSIBLE_GAITS = frozenset({"walk", "odd_gait", "jog", "run", "walk_backward"})
+REVERSIBLE_GAITS = frozenset({"walk", "odd_gait", "jog", "run", "sprint", "walk_backward"})
 #: Cues of a mimed action (R20): an 11/12 action after one of them in its clause is only a gesture.
-MIME_CUES = frozenset(lemma(w) for w in "pretend mime imitate mimic simulate fake act".split())
+MIME_CUES = frozenset(lemma(w) for w in "pretend mime imitate mimic simulate fake act imaginary invisible imagined".split())
 _AS_IF = (lemma("as"), lemma("if")), (lemma("as"), lemma("though"))
-#: "a step" / "one step" / "two steps" (R17): a step (level 2) in any direction.
+#: "a step" / "one step" / "two steps" (R17): a step (tag ``step``, level 2) in any direction.
 _FEW_STEPS = frozenset(lemma(w) for w in "a an one two single couple pair 1 2".split())
 _STEP = frozenset(lemma(w) for w in ("step", "steps", "stride", "pace"))
-#: Not primitives for the composition count (R22): pauses and returning to the previous posture.
-NOT_COUNTED = frozenset({"pause", "stand_up"})
+#: Not primitives for the composition count (R22): static states (standing still, pauses) and returning to the
+#: previous posture.
+NOT_COUNTED = frozenset({"stand", "pause", "stand_up", "mime"})
 
 
-def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
-    """R20 mime, R17 one or two steps, R16 path / direction modifiers and turn reversals, on merged hits."""
+def _as_if(keys: list[str]) -> bool:
+    return any(tuple(keys[i:i + 2]) in _AS_IF for i in range(len(keys) - 1))
+
+
+def _mimes(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
+    """R20 on the raw hits, before merging: a mimed 11/12 action ("pretends to swim", "marches in place as if
+    climbing stairs", "flaps the arms like wings") is labelled by the body motion, so it becomes ``mime`` (level 1,
+    not counted as a primitive, :data:`NOT_COUNTED`) and absorbs nothing; the body motion stays its own hit."""
     cids = clause_ids(keys)
     out: list[ActionHit] = []
     for h in hits:
-        before = keys[max(0, h.start - 8):h.start]
-        same = [k for k, c in zip(keys[:h.start], cids[:h.start], strict=True) if c == h.clause][-6:]
-        # R20: a mimed 11/12 action is labelled by the body motion (a gesture while standing)
-        if ACTION_TABLE[h.tag].level >= 11 and (
-                any(k in MIME_CUES for k in before)
-                or any(tuple(same[i:i + 2]) in _AS_IF for i in range(len(same) - 1))):
-            out.append(replace(h, tag="gesture", side=None, bonus=0))
-            continue
-        # R17: one or two steps in any direction are a step (level 2)
+        if ACTION_TABLE[h.tag].level >= 11:
+            before = keys[max(0, h.start - 8):h.start]
+            same = [k for k, c in zip(keys[:h.start], cids[:h.start], strict=True) if c == h.clause][-6:]
+            inner = keys[h.start:h.end - 1]  # a comparison inside the pattern's gap: "flap the arms like wings"
+            if any(k in MIME_CUES for k in before) or _as_if(same) or _as_if(inner) or lemma("like") in inner:
+                h = replace(h, tag="mime", side=None, bonus=0)
+        out.append(h)
+    return out
+
+
+def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
+    """R17 one or two steps, R16 path / direction modifiers and turn reversals, R7 / R9 jumps with turns, on
+    merged hits (R20 mimes: :func:`_mimes`, before merging)."""
+    cids = clause_ids(keys)
+    out: list[ActionHit] = []
+    for h in hits:
+        # R17: one or two steps in any direction ("steps to the right once" too) are a step (level 2)
         if h.tag in {"walk_backward", "sidestep", "circle", "walk"}:
             lo = max(0, h.start - 3)
             win = keys[lo:h.end]
-            if any((k in _STEP and j > 0 and win[j - 1] in _FEW_STEPS) or
-                   (k in _STEP and j > 1 and win[j - 2] in _FEW_STEPS and win[j - 1] in {lemma("single"), lemma("small"),
-                                                                                         lemma("big"), lemma("of")})
-                   for j, k in enumerate(win)):
-                out.append(replace(h, tag="walk", side=None, bonus=0))
+            once = lemma("once") in keys[h.end:h.end + 3] and any(k in _STEP for k in keys[h.start:h.end])
+            if once or any((k in _STEP and j > 0 and win[j - 1] in _FEW_STEPS) or
+                           (k in _STEP and j > 1 and win[j - 2] in _FEW_STEPS and win[j - 1] in {
+                               lemma("single"), lemma("small"), lemma("big"), lemma("of")})
+                           for j, k in enumerate(win)):
+                out.append(replace(h, tag="step", side=None, bonus=0))
                 continue
         # R16: path / direction words in a gait's clause
         clause = {k for k, c in zip(keys, cids, strict=True) if c == h.clause}
@@ -794,6 +841,9 @@ def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
     # R16: a turn between two legs of the same gait reverses it (a path), it is no primitive of its own
     i = 0
     while i + 2 < len(out):
+        if (out[i + 1].tag == "pause" and i + 3 < len(out) and out[i + 2].tag == "turn"
+                and out[i].tag == out[i + 3].tag):  # "runs, stops, turns around and runs back": the stop is no primitive
+            out[i + 1:i + 2] = []
         a, t, b = out[i:i + 3]
         if t.tag == "turn" and a.tag == b.tag and a.tag in REVERSIBLE_GAITS:
             tag = "circle" if a.tag == "walk" else a.tag
@@ -812,16 +862,18 @@ def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
                 out[i:i + 2] = [ActionHit("jump_forward", None, a.clause, a.start, t.end, f"{a.words} … {t.words}")]
                 continue
             if t.tag == "spin" or tail & {lemma(w) for w in ("full", "360", "complete", "whole")}:
-                out[i:i + 2] = [ActionHit("spin", None, a.clause, a.start, t.end, f"{a.words} … {t.words}")]
+                out[i:i + 2] = [ActionHit("jump_spin", None, a.clause, a.start, t.end, f"{a.words} … {t.words}")]
                 continue
         i += 1
     return out
 
 
 def caption_primitives(text: str) -> list[ActionHit]:
-    """:func:`find_actions` followed by :func:`merge_hits` and the rulebook modifiers (:func:`_apply_rulebook`),
+    """:func:`find_actions` followed by the R20 mimes (:func:`_mimes`), :func:`merge_hits` and the rulebook
+    modifiers (:func:`_apply_rulebook`),
     with :func:`repetitions` in ``count``: the caption's ordered primitive actions."""
-    hits = _apply_rulebook(normalize(text), merge_hits(text, find_actions(text)))
+    keys = normalize(text)
+    hits = _apply_rulebook(keys, merge_hits(text, _mimes(keys, find_actions(text))))
     return [h if c == 1 else replace(h, count=c) for h, c in zip(hits, repetitions(text, hits), strict=True)]
 
 

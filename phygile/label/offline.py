@@ -261,9 +261,14 @@ def _loads(tags: list[str]) -> dict[str, float]:
 
 
 def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tuple[int, str]:
-    spans = {(c.start, c.end) for c, p in zip(caps, per_cap, strict=True) if not c.whole_clip and p}
-    if len(spans) >= 2:
-        return len(spans), f"{len(spans)} captioned time spans"
+    spans: dict[tuple[float, float], str] = {}  # time span -> its most difficult counted action
+    for c, prims in zip(caps, per_cap, strict=True):
+        counted = [p for p in prims if p.tag not in NOT_COUNTED]
+        if not c.whole_clip and counted:
+            spans.setdefault((c.start, c.end), max(counted, key=lambda p: p.level).tag)
+    distinct = len(set(spans.values()))  # R14: a span repeating an earlier action adds no primitive
+    if distinct >= 2:
+        return distinct, f"{distinct} different actions over {len(spans)} captioned time spans"
     counts = sorted(_count(p) for c, p in zip(caps, per_cap, strict=True) if c.whole_clip and p)
     if not counts:
         counts = sorted(_count(p) for p in per_cap if p)
@@ -273,13 +278,10 @@ def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tupl
 
 def _count(prims: list[Primitive]) -> int:
     """Primitives of one caption for the composition rule (rulebook R13 / R14 / R22): the number of
-    *different* actions. Repetition never adds a primitive ("jumps twice, then waves": 2; "walks, then walks
-    again": 1), and pauses or returning to the previous posture (:data:`NOT_COUNTED`) are not counted. One
-    exception keeps the procedural library's ground truth: an action that comes back after a different one is a
-    new segment ("walks, then jumps, then walks": 3, library composites; docs/labels.md, conflicts)."""
-    tags = [p.tag for p in prims if p.tag not in NOT_COUNTED]
-    runs = sum(1 for i, t in enumerate(tags) if i == 0 or t != tags[i - 1])
-    return max(1, runs)
+    *different* actions. Repetition never adds a primitive ("jumps twice, then waves": 2; "walks, then jumps,
+    then walks": 2), and static states or returning to the previous posture (:data:`NOT_COUNTED`: standing
+    still, pauses, standing back up) are not counted."""
+    return max(1, len({p.tag for p in prims if p.tag not in NOT_COUNTED}))
 
 
 def _components(caps: list[Caption], per_cap: list[list[Primitive]], primary: str, n: int) -> list[str]:

@@ -34,10 +34,10 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
     "lunge": ("{s} lunges forward with the {side} leg", "{s} does a lunge with the {side} leg",
               "{s} steps forward with the {side} foot into a lunge"),
     "jog": ("{s} jogs forward {adv}", "{s} jogs {adv}", "{s} runs at a light jog"),
-    "run": ("{s} runs forward {adv}", "{s} sprints forward", "{s} runs {adv} in a straight line"),
+    "run": ("{s} runs forward {adv}", "{s} runs ahead", "{s} runs {adv} in a straight line"),
     "jump": ("{s} jumps in place {count}", "{s} hops up and down {count}", "{s} jumps up {count}"),
     "kick": ("{s} kicks with {poss} {side} leg", "{s} kicks forward with the {side} foot", "{s} does a {side} kick"),
-    "jump_forward": ("{s} jumps forward", "{s} leaps forward with both feet", "{s} does a long jump forward"),
+    "jump_forward": ("{s} leaps forward", "{s} leaps forward with both feet", "{s} does a long jump forward"),
     "crouch": ("{s} crouches down low", "{s} squats deep and stays low", "{s} crouches and stands back up"),
     "kneel": ("{s} kneels down on {side} knee", "{s} goes down on one knee", "{s} kneels on the {side} knee"),
     "spin": ("{s} spins around quickly", "{s} spins {turns} to the {side}", "{s} does a fast spin in place"),
@@ -45,8 +45,8 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
     "stairs": ("{s} climbs up a flight of stairs", "{s} walks up the stairs", "{s} goes up some steps"),
     "step_over": ("{s} steps over an obstacle", "{s} walks and steps over something",
                   "{s} lifts the legs high to step over an obstacle"),
-    "swim": ("{s} swims", "{s} swims breaststroke", "{s} makes swimming strokes with both arms"),
-    "fly": ("{s} flaps arms as if flying", "{s} pretends to fly", "{s} flaps both arms like a bird"),
+    "swim": ("{s} swims", "{s} swims breaststroke", "{s} swims freestyle"),
+    "fly": ("{s} flies", "{s} flies like a bird", "{s} flies through the air flapping both arms"),
 }
 
 ADVERBS = {"slow": ("slowly", "leisurely", "at a slow pace"), "fast": ("quickly", "briskly", "fast"),
@@ -55,11 +55,11 @@ ADVERBS = {"slow": ("slowly", "leisurely", "at a slow pace"), "fast": ("quickly"
 POS: dict[str, str] = {w: t for t, ws in {
     "DET": "a an the some both each one",
     "PRON": "someone he she it they something",
-    "ADP": "in to with at on into along over up down of like as forward backward backwards around",
+    "ADP": "in to with at on into along over up down of like as forward backward backwards around through",
     "CCONJ": "and then while",
     "PART": "not",
     "ADJ": "left right straight fast slow normal light long deep small quick full idle low high energetic",
-    "ADV": "slowly quickly briskly leisurely still sideways together back up down twice once again "
+    "ADV": "slowly quickly briskly leisurely still sideways together back up down twice once again ahead "
            "energetically hello",
     "NUM": "two three 90 135 180 360 1 2 3",
     "VERB": "walk stroll move stand raise lift put wave clap bow bend lean squat do turn rotate shuffle "
@@ -73,7 +73,7 @@ LEMMA = {"walks": "walk", "strolls": "stroll", "moves": "move", "stands": "stand
          "sprints": "sprint", "jumps": "jump", "hops": "hop", "kicks": "kick", "leaps": "leap",
          "crouches": "crouch", "stays": "stay", "kneels": "kneel", "goes": "go", "spins": "spin",
          "dances": "dance", "climbs": "climb", "swims": "swim", "flaps": "flap", "pretends": "pretend",
-         "makes": "make", "flying": "fly", "standing": "stand", "hands": "hand", "arms": "arm",
+         "makes": "make", "flying": "fly", "flies": "fly", "standing": "stand", "hands": "hand", "arms": "arm",
          "legs": "leg", "knees": "knee", "feet": "foot", "stairs": "stair", "degrees": "degree",
          "strokes": "stroke", "times": "time", "squats.": "squat", "swimming": "swim",
          "his": "his", "their": "their", "brings": "bring", "balances": "balance",

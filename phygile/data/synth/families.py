@@ -2,8 +2,10 @@
 12-level motor-difficulty taxonomy (Easy 1–4, Medium 5–7, Hard 8–10, 11 needs external structure,
 12 physically infeasible).
 
-Composite rule ("A then B [then C]"): level = max primitive level, +1 when it chains ≥ 3 primitives,
-capped at the top of that level's group (Easy 4, Medium 7, Hard 10).
+Family levels follow the labeling rulebook (docs/labels.md, rules R1–R23 of
+``tests/data/human_captions_holdout_v2.md``). Composite rule ("A then B [then C]", :func:`chain_level`): level =
+max primitive level, +1 when it chains ≥ 3 *distinct* primitives (standing still is none), capped at the top of
+that level's group (Easy 4, Medium 7, Hard 10).
 
 Each builder maps (rng, style, fps, seconds) to a :class:`Plan` facing +x at the origin plus the
 caption parameters (side, speed, direction, ...) that :mod:`captions` turns into text.
@@ -43,9 +45,20 @@ def group_top(level: int) -> int:
 
 
 def composite_level(levels: list[int]) -> int:
-    """Composite rule: max level, +1 for ≥ 3 primitives, capped at the group's top."""
+    """Composite rule (R13): max level, +1 for ≥ 3 primitives, capped at the group's top."""
     top = max(levels)
     return min(top + (1 if len(levels) >= 3 else 0), group_top(top))
+
+
+#: Families that are no primitive of a composite (R22: static states; standing still between actions).
+NOT_COUNTED = frozenset({"stand"})
+
+
+def chain_level(names: list[str]) -> int:
+    """Level of a chain of families "A then B [then C]": :func:`composite_level` over its *distinct* counted
+    families (R14: repeating a family adds no primitive; R22: standing still is none)."""
+    counted = list(dict.fromkeys(n for n in names if n not in NOT_COUNTED)) or list(names[:1])
+    return composite_level([FAMILIES[n].level for n in counted])
 
 
 def walk_gait(rng: np.random.Generator, speed: float, swing_h: float = 0.08) -> Gait:
@@ -404,22 +417,22 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
     Family("clap", 1, 3.0, "clap", b_clap),
     Family("bow", 2, 3.0, "bow", b_bow),
     Family("knee_raise", 2, 3.0, "raise knee", b_knee_raise, 2.6),
-    Family("walk", 2, 14.0, "walk forward", b_walk, 2.6),
-    Family("squat", 3, 4.0, "squat", b_squat, 2.2),
-    Family("turn", 3, 4.0, "turn in place", b_turn, 2.6),
-    Family("walk_sideways", 3, 3.0, "walk sideways", b_sideways, 2.8),
+    Family("walk", 3, 14.0, "walk forward", b_walk, 2.6),
+    Family("squat", 2, 4.0, "squat", b_squat, 2.2),
+    Family("turn", 2, 4.0, "turn in place", b_turn, 2.6),
+    Family("walk_sideways", 4, 3.0, "walk sideways", b_sideways, 2.8),
     Family("walk_circle", 4, 3.0, "walk in a circle", b_circle, 3.0),
     Family("walk_backward", 5, 3.0, "walk backward", b_backward, 2.6),
-    Family("lunge", 5, 2.0, "lunge", b_lunge, 2.6),
+    Family("lunge", 2, 2.0, "lunge", b_lunge, 2.6),
     Family("jog", 5, 5.0, "jog", b_jog, 3.0),
     Family("run", 6, 5.0, "run", b_run, 3.0),
     Family("jump", 6, 4.0, "jump in place", b_jump, 2.2),
-    Family("kick", 6, 3.0, "kick", b_kick, 2.6),
+    Family("kick", 5, 3.0, "kick", b_kick, 2.6),
     Family("jump_forward", 7, 3.0, "jump forward", b_jump_forward, 2.4),
-    Family("crouch", 8, 2.0, "crouch", b_crouch, 2.4),
+    Family("crouch", 2, 2.0, "crouch", b_crouch, 2.4),
     Family("kneel", 8, 2.0, "kneel", b_kneel, 3.0),
     Family("spin", 9, 1.5, "spin", b_spin, 4.0),
-    Family("dance", 10, 2.0, "dance", b_dance, 3.0, chainable=False),
+    Family("dance", 9, 2.0, "dance", b_dance, 3.0, chainable=False),
     Family("stairs", 11, 2.0, "climb stairs", b_stairs, 3.0, chainable=False),
     Family("step_over", 11, 1.2, "step over an obstacle", b_step_over, 3.0, chainable=False),
     Family("swim", 12, 2.0, "swim", b_swim, 2.0, chainable=False),

@@ -22,7 +22,7 @@ from phygile.core.progress import progress
 from phygile.core.rotations import wxyz_to_xyzw
 from phygile.data.motion import Caption, MotionClip
 from phygile.data.synth import captions as cap
-from phygile.data.synth.families import COMPOSITE_SHARE, FAMILIES, composite_level
+from phygile.data.synth.families import COMPOSITE_SHARE, FAMILIES, chain_level
 from phygile.data.synth.ik import LegIK
 from phygile.data.synth.plan import Plan, Style, concat, plan_to_clip, transformed
 from phygile.robot.floor import floor_metrics
@@ -88,7 +88,7 @@ def generate_clip(family: str | list[str], rng: np.random.Generator, robot: G1, 
     top = names[int(np.argmax(levels))]
     meta = {
         "family": names[0] if len(names) == 1 else "composite",
-        "level": levels[0] if len(names) == 1 else composite_level(levels),
+        "level": levels[0] if len(names) == 1 else chain_level(names),
         "primary_action": FAMILIES[top].action,
         "components": names,
         "seconds": round(clip.duration, 4),
