@@ -38,6 +38,10 @@ def test_composite_rule():
     assert chain_level(["walk", "stand", "wave"]) == 3  # R22: standing still is no primitive
     assert chain_level(["walk", "jump", "walk"]) == 6  # R14: walking again adds none
     assert chain_level(["walk", "squat", "wave"]) == 4
+    assert chain_level(["jog", "turn", "jog"]) == 6 and chain_level(["walk", "turn", "walk"]) == 4  # R16: a path
+    assert chain_level(["run", "turn", "run"]) == 7 and chain_level(["walk", "turn", "jog"]) == 6  # three different
+    with pytest.raises(ValueError):
+        chain_level([])
     assert composite_level([9, 2, 2]) == 10
 
 
@@ -158,6 +162,10 @@ def test_knee_raise_lifts_the_named_knee_on_one_stance_leg(robot, seed):
     rise = kin.xpos[:, knees, 2] - kin.xpos[0, knees, 2]
     assert rise[:, up].max() > 0.15 and rise[:, stance].max() < 0.05
     assert meta["contact"][:, stance].all() and not meta["contact"][:, up].all()
+    # one leg only while the pelvis is fully over the stance foot (the weight shift ramps in and out around it)
+    off = ~meta["contact"][:, up]
+    lateral = np.abs(clip.root_pos[:, 1] - clip.root_pos[0, 1])  # the clip is rotated: use the plan-frame shift
+    assert off.any() and lateral[off].min() > 0.9 * lateral.max() - 1e-3
     err = _foot_errors(robot, clip, meta)
     assert err[:, stance].max() < 3e-3 and err[:, up].max() < 0.03
     assert all(side in c.text for c in clip.captions)

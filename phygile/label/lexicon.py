@@ -81,7 +81,8 @@ _TOKEN_RE = re.compile(r"[a-z0-9]+|[,;.!?:&]")
 PHRASES: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("back", "and", "forth"), ("backandforth",)), (("forth", "and", "back"), ("backandforth",)),
     (("to", "and", "fro"), ("backandforth",)), (("up", "and", "down"), ("upanddown",)),
-    (("hands", "on"), ("handson",)), (("hand", "on"), ("handson",)),
+    *((("hands" if k else "hand", "on", poss, "knees" if k else "knee"), ("handsonknees",))
+      for k in (0, 1) for poss in ("his", "her", "their", "the", "its", "my", "both")),
     (("on", "the", "spot"), ("in", "place")), (("on", "one", "spot"), ("in", "place")),
     (("over", "and", "over"), ("repeatedly",)), (("again", "and", "again"), ("repeatedly",)),
     (("time", "and", "again"), ("repeatedly",)), (("time", "after", "time"), ("repeatedly",)),
@@ -134,6 +135,11 @@ BOUNDARY_PHRASES = (("follow", "by"), ("as", "well", "as"), ("at", "the", "same"
 STRONG_BOUNDARIES = frozenset(lemma(w) for w in (
     "then", "after", "before", "afterwards", "next", "finally", "later", "subsequently", "follow",
 )) | {","}
+
+#: Words that order actions in time. A mime cue before one of them does not reach the action after it; a mime
+#: joined to a body motion without one ("pretends to surf, holding a low crouch") is that motion's manner (R20),
+#: with one ("pretends to swim, then jumps") a primitive of its own.
+SEQUENCE_WORDS = STRONG_BOUNDARIES - {","}
 
 #: Negation cues; their scope runs to the end of the clause.
 NEGATION_PHRASES = tuple(tuple(lemma(w) for w in p.split()) for p in (
@@ -209,16 +215,17 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "punching"),
     _spec("stretch", 1, (0.1, 0.0, 0.1, 0.0), True,
           "stretch; warm up; arm circle; circle|rotate|roll|swing * arm|arms|shoulder|wrist|neck|hip;"
-          "arm stretch", "stretching (arms / shoulders)"),
+          "arm stretch; windmill * arm|arms|toe; arm|arms * like * windmill; windmill toe touch", "stretching (arms / shoulders)"),
     _spec("sway", 2, (0.15, 0.1, 0.2, 0.0), False, "sway; rock; shift * weight; weight shift; lean; wobble in place; wiggle; jiggle;"
-          "shake * hip|hips|body|booty; hula hoop", "swaying / leaning / weight shift in place (rule R2)"),
+          "shake * hip|hips|body|booty; hula hoop; push * box|crate|object|table|furniture; pull * rope|object|box",
+          "swaying / leaning / weight shift in place, also pushing or pulling a load (rules R2, R18)"),
     _spec("twist", 2, (0.15, 0.1, 0.2, 0.0), False, "twist * torso|waist|upper|body|trunk|hip|hips; twist; side bend;"
           "bend * side|sideway; rotate * torso|trunk|upper body", "torso twist / side bend in place (rule R2)"),
     _spec("mime", 1, (0.1, 0.05, 0.05, 0.0), False, "",
           "a mimed structure / infeasible action while standing (rule R20; set by the rulebook, no pattern)"),
     # --- Easy: basic locomotion and bending (2–4)
     _spec("bow", 2, (0.15, 0.1, 0.2, 0.0), False,
-          "bow; bend|lean * forward|over|down|backward|back|sideway; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
+          "bow; bend|lean * forward|over|down|backward|back; bend; curtsy; touch * toe; reach down; stoop", "bowing / bending"),
     _spec("pick_up", 2, (0.2, 0.1, 0.25, 0.0), True,
           "pick * up; pick; pick up; grab * floor|ground; lift * from * floor|ground;"
           "lift * box|weight|object|bag|dumbbell|barbell|kettlebell; deadlift", "picking something up / lifting a load (R18)"),
@@ -240,7 +247,7 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "horse ride|riding stance; sumo stance|squat|pose; goblet squat; wall sit", "squatting (also a squat stance)"),
     _spec("turn", 2, (0.3, 0.2, 0.35, 0.0), True,
           "turn; turn around; turn * around; rotate; pivot; about face; face the other way; turn back;"
-          "turn in place; rotate in place; turn|rotate|pivot|spin * full|complete|whole circle|turn|rotation;"
+          "turn in place; rotate in place; turn|rotate|pivot * full|complete|whole circle|turn|rotation;"
           "turn|rotate|pivot * circle|360|circles; turn|rotate|twist|pivot * to face * backward|back|behind|away|around;"
           "face backward|behind|away|the other way; face the opposite direction", "turning in place"),
     _spec("sidestep", 4, (0.3, 0.25, 0.4, 0.0), True,
@@ -258,18 +265,18 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
     _spec("lunge", 2, (0.45, 0.35, 0.55, 0.0), True, "lunge; lunge forward|down; fencing; warrior pose|stance|position|one|two|three|1|2|3; lunge pose|stance",
           "lunging (also a lunge pose)"),
     _spec("jog", 5, (0.45, 0.5, 0.5, 0.0), False,
-          "jog; jog in place; run in place; trot; light run; run lightly|slowly; jog slowly; run at a * jog; light jog; high knee;"
+          "jog; jog in place; run in place; trot; light run; jog slowly; run at a * jog; light jog; high knee;"
           "high knees", "jogging (also high knees)"),
     _spec("balance", 2, (0.3, 0.3, 0.6, 0.0), True,
           "stand|balance|hold on one|a|single leg|foot; stand|balance|hold|remain on * left|right|one|single leg|foot;"
           "balance; one leg stand; flamingo; raise|lift * knee;"
-          "knee up; lift|raise * leg; tree pose; stork stand|pose; flamingo pose|stand; arabesque; crane pose",
+          "knee up; knee raise; bring|pull|lift|raise * knee * up|upward|high; lift|raise * leg; tree pose; stork stand|pose; flamingo pose|stand; arabesque; crane pose",
           "balancing on one leg (also a one-leg pose)"),
     _spec("run", 6, (0.55, 0.65, 0.6, 0.0), False,
           "run; dash; rush; race; run fast|quickly; run forward|across|around|away; charge;"
           "bolt; flee; scurry; gallop; hurry", "running"),
     _spec("sprint", 7, (0.6, 0.75, 0.65, 0.0), False,
-          "sprint; full speed; top speed; full sprint; all out; as fast as * can|possible; flat out",
+          "sprint; full speed; top speed; full sprint; go all out; run|sprint * all out|flat out; as fast as * can|possible",
           "sprinting / running at full speed (rules R7, R16)"),
     _spec("jump", 6, (0.55, 0.7, 0.7, 0.0), False,
           "jump; jump up; jump in place; jump|hop|bounce up and down; hop; jump|hop * forward|along|across|ahead|onward; bounce; spring; jumping jack; star jump;"
@@ -320,8 +327,8 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "floss; cha cha cha; do the worm|robot; the worm; krump; vogue; zumba; jitterbug; charleston",
           "dancing, any named dance or dance move (rule R9)"),
     _spec("breakdance", 10, (0.95, 0.85, 0.95, 0.0), False,
-          "breakdance; break dance; breakdancing; headspin; head spin; spin on * head|back; windmill; windmill on;"
-          "bboy; b boy; power move; flare", "breakdancing (rule R10)"),
+          "breakdance; break dance; breakdancing; headspin; head spin; spin on * head|back; windmill on * floor|back|ground;"
+          "do * windmill on; breakdance windmill; bboy; b boy; power move", "breakdancing (rule R10)"),
     _spec("cartwheel", 10, (0.9, 0.8, 0.95, 0.0), True,
           "cartwheel; cart wheel; do * cartwheel; round off; roundoff; handspring; handstand; hand stand;"
           "walk|move|balance on * hand|hands; headstand; head stand; kip up; back walkover; walkover",
@@ -351,8 +358,8 @@ ACTION_TABLE: dict[str, ActionSpec] = {s.tag: s for s in (
           "balance beam; beam; tightrope; tight rope; rope walk; narrow plank; walk on * rail|log|line|curb",
           "balance beam"),
     _spec("prop", 11, (0.5, 0.5, 0.5, 1.0), True,
-          "chair; bench; sofa; couch; bed; doorway; push * cart|door|box|wall|object|table;"
-          "pull * rope|door|cart|object; swing on; ride; bike; bicycle;"
+          "chair; bench; sofa; couch; bed; doorway; push * cart|door|wall|car;"
+          "pull * door|cart; swing on; ride; bike; bicycle;"
           "skateboard; scooter; pole; hold on to; lean on|against; grab * rail|railing|bar; sit; sit down; take a seat;"
           "have a seat; seat; stool; hang from|on; hang; pull ups; pullup; pullups; do * pull up|pullup|chin up; chin ups;"
           "drive; treadmill; seesaw; trampoline; row * boat|canoe|kayak; rowing machine; ride * horse; horseback; pommel horse; rocking horse; on * horse;"
@@ -804,11 +811,27 @@ def _mimes(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
     for h in hits:
         if ACTION_TABLE[h.tag].level >= 11:
             before = keys[max(0, h.start - 8):h.start]
+            seq = [j for j, k in enumerate(before) if k in SEQUENCE_WORDS]
+            before = before[seq[-1] + 1:] if seq else before  # never across "then": "pretends to sneeze, then climbs"
             same = [k for k, c in zip(keys[:h.start], cids[:h.start], strict=True) if c == h.clause][-6:]
             inner = keys[h.start:h.end - 1]  # a comparison inside the pattern's gap: "flap the arms like wings"
             if any(k in MIME_CUES for k in before) or _as_if(same) or _as_if(inner) or lemma("like") in inner:
                 h = replace(h, tag="mime", side=None, bonus=0)
         out.append(h)
+    return out
+
+
+def _settle_mimes(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
+    """R20 / R13 after merging: a ``mime`` that no body motion accompanies (same clause, or a neighbouring hit
+    joined without a sequence word) is itself the body motion, an upper-body gesture that counts as a primitive."""
+    out = list(hits)
+    for i, h in enumerate(hits):
+        if h.tag != "mime":
+            continue
+        near = [hits[j] for j in (i - 1, i + 1) if 0 <= j < len(hits) and hits[j].tag not in NOT_COUNTED]
+        if not any(n.clause == h.clause or not set(keys[min(n.end, h.end):max(n.start, h.start)]) & SEQUENCE_WORDS
+                   for n in near):
+            out[i] = replace(h, tag="gesture")
     return out
 
 
@@ -818,11 +841,14 @@ def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
     cids = clause_ids(keys)
     out: list[ActionHit] = []
     for h in hits:
-        # R17: one or two steps in any direction ("steps to the right once" too) are a step (level 2)
+        # R17: one or two steps in any direction ("steps to the right once", "sidesteps twice") are a step (2)
         if h.tag in {"walk_backward", "sidestep", "circle", "walk"}:
             lo = max(0, h.start - 3)
             win = keys[lo:h.end]
-            once = lemma("once") in keys[h.end:h.end + 3] and any(k in _STEP for k in keys[h.start:h.end])
+            rest = keys[h.end:h.end + 6]
+            rest = rest[:next((j for j, k in enumerate(rest) if k in STRONG_BOUNDARIES), len(rest))]
+            once = bool({lemma("once"), lemma("twice")} & set(rest)) and any(
+                k in _STEP or k == lemma("sidestep") for k in keys[h.start:h.end])
             if once or any((k in _STEP and j > 0 and win[j - 1] in _FEW_STEPS) or
                            (k in _STEP and j > 1 and win[j - 2] in _FEW_STEPS and win[j - 1] in {
                                lemma("single"), lemma("small"), lemma("big"), lemma("of")})
@@ -841,9 +867,9 @@ def _apply_rulebook(keys: list[str], hits: list[ActionHit]) -> list[ActionHit]:
     # R16: a turn between two legs of the same gait reverses it (a path), it is no primitive of its own
     i = 0
     while i + 2 < len(out):
-        if (out[i + 1].tag == "pause" and i + 3 < len(out) and out[i + 2].tag == "turn"
-                and out[i].tag == out[i + 3].tag):  # "runs, stops, turns around and runs back": the stop is no primitive
-            out[i + 1:i + 2] = []
+        if (out[i].tag in REVERSIBLE_GAITS and out[i + 1].tag in ("pause", "stand") and i + 3 < len(out)
+                and out[i + 2].tag == "turn" and out[i].tag == out[i + 3].tag):
+            out[i + 1:i + 2] = []  # "runs, stops, turns around and runs back": the stop is no primitive (R22)
         a, t, b = out[i:i + 3]
         if t.tag == "turn" and a.tag == b.tag and a.tag in REVERSIBLE_GAITS:
             tag = "circle" if a.tag == "walk" else a.tag
@@ -873,8 +899,10 @@ def caption_primitives(text: str) -> list[ActionHit]:
     modifiers (:func:`_apply_rulebook`),
     with :func:`repetitions` in ``count``: the caption's ordered primitive actions."""
     keys = normalize(text)
-    hits = _apply_rulebook(keys, merge_hits(text, _mimes(keys, find_actions(text))))
-    return [h if c == 1 else replace(h, count=c) for h, c in zip(hits, repetitions(text, hits), strict=True)]
+    hits = _settle_mimes(keys, _apply_rulebook(keys, merge_hits(text, _mimes(keys, find_actions(text)))))
+    out = [h if c == 1 else replace(h, count=c) for h, c in zip(hits, repetitions(text, hits), strict=True)]
+    # R9: several rotations ("turns around several times", "three times") are a spin, not a turn in place
+    return [replace(h, tag="spin") if h.tag == "turn" and h.count >= 3 else h for h in out]
 
 
 def clause_texts(text: str) -> list[tuple[int, str]]:

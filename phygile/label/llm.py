@@ -441,15 +441,15 @@ class ChatClient:
                 with self._opener.open(request, timeout=min(self.cfg.timeout_s, self.cfg.request_deadline_s)) as r:
                     body = self._read_body(r)
             except urllib.error.HTTPError as e:
-                if watchdog.expired:
+                if watchdog.fired:
                     raise self._deadline_error() from None
                 raise self._http_error(e) from None
             except (OSError, http.client.HTTPException) as e:  # URLError, timeouts, resets, cut-off reads
-                if watchdog.expired:
+                if watchdog.expired:  # also when the socket timeout (= the deadline) beat the watchdog's timer
                     raise self._deadline_error() from None
                 reason = getattr(e, "reason", None) or e
                 raise _Retryable(self._redact(f"{type(e).__name__}: {reason}")) from None
-            if watchdog.expired:  # a close-delimited body may have been cut short
+            if watchdog.fired:  # a close-delimited body may have been cut short
                 raise self._deadline_error()
             return body
 

@@ -10,8 +10,8 @@ Reads all captions of a clip together:
 3. the number of primitives is the *median* (upper median for an even count) of the per-caption
    counts over whole-clip captions — robust to one terse caption ("dances") and to one verbose
    caption that splits a gesture in two ("raises a hand and waves"), unlike the max. When the clip
-   also carries time-span captions (HumanML3D sub-spans, the synthetic library's segments), each
-   distinct span that names an action is one primitive and that count wins when it is ≥ 2;
+   also carries time-span captions (HumanML3D sub-spans, the synthetic library's segments), the number of
+   *different* counted actions over the spans (each span's most difficult one) wins when it is ≥ 2;
    a caption's count is its number of different actions (rulebook R13 / R14 / R22, :func:`_count`);
 4. level = :func:`phygile.label.taxonomy.compose_level` (primary level, number of primitives).
 
@@ -288,12 +288,14 @@ def _components(caps: list[Caption], per_cap: list[list[Primitive]], primary: st
     """Ordered primitive tags: the segment sequence when spans define the count, else the first
     whole-clip caption with ``n`` primitives that names the primary (or the first naming it)."""
     segs = sorted(((c.start, c.end), p) for c, p in zip(caps, per_cap, strict=True) if not c.whole_clip and p)
-    if len({s for s, _ in segs}) == n and n >= 2:
-        seen: dict[tuple[float, float], str] = {}
-        for s, prims in segs:
-            seen.setdefault(s, max(prims, key=lambda p: p.level).tag)
-        return list(seen.values())
+    seen: dict[tuple[float, float], str] = {}
+    for span, prims in segs:
+        counted = [p for p in prims if p.tag not in NOT_COUNTED]
+        if counted:
+            seen.setdefault(span, max(counted, key=lambda p: p.level).tag)
+    if len(set(seen.values())) == n and n >= 2:
+        return list(dict.fromkeys(seen.values()))
     candidates = [p for p in per_cap if p and any(x.tag == primary for x in p)]
-    exact = [p for p in candidates if len(p) == n]
+    exact = [p for p in candidates if _count(p) == n]
     best = (exact or candidates)[0]
     return [p.tag for p in best]

@@ -18,7 +18,8 @@ essential or most difficult primitive) sets the base level; each clip with ≥ 3
 +1, capped at the top of the base level's group (Easy 4, Medium 7, Hard 10). 11 and 12 are never
 adjusted. The procedural library's ground truth uses the same rule. The written labeling specification is the
 rulebook R1–R23 (docs/labels.md): primitives are *different* actions (R13); repetition ("twice", "three times",
-"again") never adds one (R14); pauses and returning to the previous posture are not counted (R22).
+"again") never adds one (R14); standing still, pauses, returning to the previous posture and a mime that only
+accompanies a body motion are not counted (R20 / R22).
 """
 
 from __future__ import annotations

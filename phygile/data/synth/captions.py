@@ -37,7 +37,7 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
     "run": ("{s} runs forward {adv}", "{s} runs ahead", "{s} runs {adv} in a straight line"),
     "jump": ("{s} jumps in place {count}", "{s} hops up and down {count}", "{s} jumps up {count}"),
     "kick": ("{s} kicks with {poss} {side} leg", "{s} kicks forward with the {side} foot", "{s} does a {side} kick"),
-    "jump_forward": ("{s} leaps forward", "{s} leaps forward with both feet", "{s} does a long jump forward"),
+    "jump_forward": ("{s} jumps forward", "{s} jumps forward with both feet", "{s} hops forward on both feet"),
     "crouch": ("{s} crouches down low", "{s} squats deep and stays low", "{s} crouches and stands back up"),
     "kneel": ("{s} kneels down on {side} knee", "{s} goes down on one knee", "{s} kneels on the {side} knee"),
     "spin": ("{s} spins around quickly", "{s} spins {turns} to the {side}", "{s} does a fast spin in place"),

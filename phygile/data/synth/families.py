@@ -54,11 +54,26 @@ def composite_level(levels: list[int]) -> int:
 NOT_COUNTED = frozenset({"stand"})
 
 
+#: A turn between two legs of one of these gaits reverses it (R16): one primitive, the gait with its path
+#: modifier (walk → walk in a circle, 4; jog 5 → 6; run 6 → 7; walk backward 5 → 6).
+REVERSIBLE = {"walk": 4, "jog": 6, "run": 7, "walk_backward": 6}
+
+
 def chain_level(names: list[str]) -> int:
     """Level of a chain of families "A then B [then C]": :func:`composite_level` over its *distinct* counted
-    families (R14: repeating a family adds no primitive; R22: standing still is none)."""
-    counted = list(dict.fromkeys(n for n in names if n not in NOT_COUNTED)) or list(names[:1])
-    return composite_level([FAMILIES[n].level for n in counted])
+    families (R14: repeating a family adds no primitive; R22: standing still is none; R16: gait, turn, the same
+    gait is that gait with a path)."""
+    if not names:
+        raise ValueError("chain_level: an empty chain has no level")
+    prims = [(n, FAMILIES[n].level) for n in names if n not in NOT_COUNTED] or [(names[0], FAMILIES[names[0]].level)]
+    i = 0
+    while i + 2 < len(prims):
+        (a, _), (t, _), (b, _) = prims[i:i + 3]
+        if t == "turn" and a == b and a in REVERSIBLE:
+            prims[i:i + 3] = [(f"{a}+path", REVERSIBLE[a])]
+        i += 1
+    distinct = dict(prims)  # one level per distinct primitive
+    return composite_level(list(distinct.values()))
 
 
 def walk_gait(rng: np.random.Generator, speed: float, swing_h: float = 0.08) -> Gait:
@@ -188,11 +203,11 @@ def b_knee_raise(rng: np.random.Generator, st: Style, fps: float, sec: float) ->
     home = p.foot_pos[0, side].copy()
     h = float(rng.uniform(0.18, 0.30))  # ankle lift; the thigh nears horizontal at the top
     reach = np.array([home[0] + 0.2 + 0.5 * h, home[1]])
-    t0, t_end = 0.3, sec - 0.3
+    t0, t_end = 0.3, sec - 0.3  # the weight shifts over the stance foot in 0.5 s after t0, back before t_end
     reps = int(rng.integers(1, 4))
-    while reps > 1 and (t_end - t0 - 0.5) / reps < 1.1:
+    while reps > 1 and (t_end - t0 - 1.0) / reps < 1.0:
         reps -= 1
-    rep = (t_end - t0 - 0.5) / reps
+    rep = (t_end - t0 - 1.0) / reps  # the foot is off the floor only while the weight is fully shifted
     shift = envelope(p.t, t0, t_end, 0.5)
     p.pelvis_pos[:, 1] += 0.8 * p.foot_pos[0, other, 1] * shift
     p.pelvis_pos[:, 2] -= 0.02 * shift
@@ -206,7 +221,7 @@ def b_knee_raise(rng: np.random.Generator, st: Style, fps: float, sec: float) ->
     return p, {"side": SIDES[side], "count": reps}
 
 
-# ---- levels 5–7: locomotion + dynamic --------------------------------------------------------------
+# ---- locomotion + dynamic (levels 2–6 by the rulebook) ----------------------------------------------
 def b_backward(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     v = float(rng.uniform(0.3, 0.6))
     p = walk(st, fps, sec, "walk_backward", walk_gait(rng, v, 0.08), v_fwd=-v)
@@ -301,7 +316,7 @@ def b_jump_forward(rng: np.random.Generator, st: Style, fps: float, sec: float) 
     return p, {}
 
 
-# ---- levels 8–10: low posture, acrobatic / high skill ------------------------------------------------
+# ---- low posture, acrobatic / high skill (levels 2–9 by the rulebook) ------------------------------
 def b_crouch(rng: np.random.Generator, st: Style, fps: float, sec: float) -> tuple[Plan, dict]:
     p = neutral_plan(st, fps, sec, "crouch")
     env = envelope(p.t, 0.3, sec - 0.3, min(1.2, 0.35 * sec))
@@ -428,7 +443,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in [
     Family("run", 6, 5.0, "run", b_run, 3.0),
     Family("jump", 6, 4.0, "jump in place", b_jump, 2.2),
     Family("kick", 5, 3.0, "kick", b_kick, 2.6),
-    Family("jump_forward", 7, 3.0, "jump forward", b_jump_forward, 2.4),
+    Family("jump_forward", 6, 3.0, "jump forward", b_jump_forward, 2.4),
     Family("crouch", 2, 2.0, "crouch", b_crouch, 2.4),
     Family("kneel", 8, 2.0, "kneel", b_kneel, 3.0),
     Family("spin", 9, 1.5, "spin", b_spin, 4.0),
