@@ -260,12 +260,19 @@ def _loads(tags: list[str]) -> dict[str, float]:
     return {d: float(max(ACTION_TABLE[t].loads[i] for t in tags)) for i, d in enumerate(SUBDIMENSIONS)}
 
 
-def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tuple[int, str]:
-    spans: dict[tuple[float, float], str] = {}  # time span -> its most difficult counted action
-    for c, prims in zip(caps, per_cap, strict=True):
+def _span_actions(caps: list[Caption], per_cap: list[list[Primitive]]) -> dict[tuple[float, float], str]:
+    """Time span → its most difficult counted action, over the clip's time-span captions (first caption per span)."""
+    spans: dict[tuple[float, float], str] = {}
+    for c, prims in sorted(((c, p) for c, p in zip(caps, per_cap, strict=True) if not c.whole_clip),
+                           key=lambda cp: (cp[0].start, cp[0].end)):
         counted = [p for p in prims if p.tag not in NOT_COUNTED]
-        if not c.whole_clip and counted:
+        if counted:
             spans.setdefault((c.start, c.end), max(counted, key=lambda p: p.level).tag)
+    return spans
+
+
+def _num_primitives(caps: list[Caption], per_cap: list[list[Primitive]]) -> tuple[int, str]:
+    spans = _span_actions(caps, per_cap)
     distinct = len(set(spans.values()))  # R14: a span repeating an earlier action adds no primitive
     if distinct >= 2:
         return distinct, f"{distinct} different actions over {len(spans)} captioned time spans"
@@ -287,12 +294,7 @@ def _count(prims: list[Primitive]) -> int:
 def _components(caps: list[Caption], per_cap: list[list[Primitive]], primary: str, n: int) -> list[str]:
     """Ordered primitive tags: the segment sequence when spans define the count, else the first
     whole-clip caption with ``n`` primitives that names the primary (or the first naming it)."""
-    segs = sorted(((c.start, c.end), p) for c, p in zip(caps, per_cap, strict=True) if not c.whole_clip and p)
-    seen: dict[tuple[float, float], str] = {}
-    for span, prims in segs:
-        counted = [p for p in prims if p.tag not in NOT_COUNTED]
-        if counted:
-            seen.setdefault(span, max(counted, key=lambda p: p.level).tag)
+    seen = _span_actions(caps, per_cap)
     if len(set(seen.values())) == n and n >= 2:
         return list(dict.fromkeys(seen.values()))
     candidates = [p for p in per_cap if p and any(x.tag == primary for x in p)]

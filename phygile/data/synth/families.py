@@ -54,9 +54,14 @@ def composite_level(levels: list[int]) -> int:
 NOT_COUNTED = frozenset({"stand"})
 
 
-#: A turn between two legs of one of these gaits reverses it (R16): one primitive, the gait with its path
-#: modifier (walk → walk in a circle, 4; jog 5 → 6; run 6 → 7; walk backward 5 → 6).
-REVERSIBLE = {"walk": 4, "jog": 6, "run": 7, "walk_backward": 6}
+#: Gaits a turn between two of their legs reverses (R16): one primitive, the gait with its path modifier.
+REVERSIBLE = frozenset({"walk", "jog", "run", "walk_backward"})
+
+
+def path_level(gait: str) -> int:
+    """R16: a gait with a path — walking becomes walking in a circle; others gain +1 within their group."""
+    level = FAMILIES[gait].level
+    return FAMILIES["walk_circle"].level if gait == "walk" else min(level + 1, group_top(level))
 
 
 def chain_level(names: list[str]) -> int:
@@ -65,15 +70,11 @@ def chain_level(names: list[str]) -> int:
     gait is that gait with a path)."""
     if not names:
         raise ValueError("chain_level: an empty chain has no level")
-    prims = [(n, FAMILIES[n].level) for n in names if n not in NOT_COUNTED] or [(names[0], FAMILIES[names[0]].level)]
-    i = 0
-    while i + 2 < len(prims):
-        (a, _), (t, _), (b, _) = prims[i:i + 3]
-        if t == "turn" and a == b and a in REVERSIBLE:
-            prims[i:i + 3] = [(f"{a}+path", REVERSIBLE[a])]
-        i += 1
-    distinct = dict(prims)  # one level per distinct primitive
-    return composite_level(list(distinct.values()))
+    prims = [n for n in names if n not in NOT_COUNTED] or names[:1]
+    levels = {n: FAMILIES[n].level for n in prims}  # one level per distinct primitive
+    if len(prims) == 3 and prims[1] == "turn" and prims[0] == prims[2] in REVERSIBLE:
+        levels = {prims[0]: path_level(prims[0])}
+    return composite_level(list(levels.values()))
 
 
 def walk_gait(rng: np.random.Generator, speed: float, swing_h: float = 0.08) -> Gait:
