@@ -355,6 +355,7 @@ stages:
       - phygile/__init__.py
       - phygile/core/__init__.py
       - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
       - phygile/core/io.py
       - phygile/core/params.py
       - phygile/core/progress.py
@@ -414,6 +415,7 @@ stages:
       - phygile/__init__.py
       - phygile/core/__init__.py
       - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
       - phygile/core/io.py
       - phygile/core/params.py
       - phygile/core/progress.py
@@ -472,6 +474,7 @@ stages:
       - phygile/asfo/mirror.py
       - phygile/core/__init__.py
       - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
       - phygile/core/io.py
       - phygile/core/params.py
       - phygile/core/progress.py
@@ -652,7 +655,9 @@ stages:
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
       - phygile/sim/__init__.py
+      - phygile/sim/mujoco_backend.py
       - phygile/sim/state.py
+      - phygile/sim/warp_backend.py
     outs:
       - models/gmt/policy.onnx
     metrics:
@@ -669,7 +674,14 @@ stages:
       - phygile/__init__.py
       - phygile/asfo/__init__.py
       - phygile/asfo/mirror.py
-      - phygile/core
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/gl.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
@@ -692,7 +704,9 @@ stages:
       - phygile/gmt/motion_lib.py
       - phygile/robot
       - phygile/sim/__init__.py
+      - phygile/sim/mujoco_backend.py
       - phygile/sim/state.py
+      - phygile/sim/warp_backend.py
       - phygile/viz
     params:
       - previews

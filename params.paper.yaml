@@ -369,7 +369,8 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   eval_envs: 1024
   nthread: 0
   torch_threads: 1
-  device: cuda   # needs a GPU simulation backend (MuJoCo Warp) to be useful at 8192 envs
+  device: cuda
+  backend: mujoco_warp     # MuJoCo Warp on the GPU (docs/scale.md); mujoco_batch = CPU physics
   quiet: true
 
 eval_tracking:            # test-split tracking metrics + MCAP rollouts

@@ -367,6 +367,7 @@ train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU
   nthread: 0
   torch_threads: 1
   device: cpu
+  backend: mujoco_batch    # physics: mujoco_batch (CPU) | mujoco_warp (MuJoCo Warp, GPU; docs/scale.md)
   quiet: true
 
 eval_tracking:            # test-split tracking metrics + MCAP rollouts

@@ -69,17 +69,26 @@ class Timers:
         setattr(obj, method, timed)
 
 
+def _sync(device: str) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, float]:
-    """Env-steps/s of ``iterations`` PPO iterations (after one warm-up iteration) and each part's share."""
+    """Env-steps/s of ``iterations`` PPO iterations (after one warm-up iteration) and each part's share.
+
+    ``cfg.backend`` / ``cfg.device`` pick the simulator and the torch device (``bench/device_check.py`` times
+    the MuJoCo Warp backend on a GPU with it; the parts are then wall times of asynchronous GPU work, so only
+    the whole loop's rate is exact there)."""
     torch.set_num_threads(max(1, cfg.torch_threads))
     torch.manual_seed(cfg.seed)
-    lib = MotionLibrary(robot, _bench_clips(robot))
+    lib = MotionLibrary(robot, _bench_clips(robot), device=cfg.device)
     route = actor_route_width(cfg)  # the MoE's routing context (0 for the MLP)
     env = TrackingEnv(robot, lib, GMTConfig(), cfg.num_envs, DomainRandConfig(), seed=0, nthread=cfg.nthread,
                       action_scale=resolve_action_scale(cfg.action_scale, robot), route_width=route,
-                      clip_levels=torch.ones(lib.num_clips))
+                      clip_levels=torch.ones(lib.num_clips), device=cfg.device, backend=cfg.backend)
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's model summary
-        runner = ResumableRunner(env, runner_config(cfg), log_dir=None, device="cpu",
+        runner = ResumableRunner(env, runner_config(cfg), log_dir=None, device=cfg.device,
                                  update_threads=cfg.update_threads)
         runner.learn(1)  # warm-up (allocations, first MuJoCo contacts)
     timers = Timers()
@@ -89,9 +98,11 @@ def loop_rate(robot: G1, cfg: GMTTrainConfig, iterations: int) -> dict[str, floa
     timers.wrap(runner.alg, "process_env_step", "inference")
     timers.wrap(runner.alg, "compute_returns", "update")
     timers.wrap(runner.alg, "update", "update")
+    _sync(cfg.device)
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         runner.learn(iterations)
+    _sync(cfg.device)
     wall = time.perf_counter() - t0
     t = dict(timers.total)
     t["mdp"] = t.pop("env") - t["physics"]

@@ -2,6 +2,7 @@
 
 Params: ``train_gmt``, ``gmt``, ``domain_rand``, ``robot``. Checkpoints persist in ``<out>/checkpoints``; a
 killed run resumes exactly from the last one. Run timings are printed, kept out of the DVC metrics.
+Data-parallel on N GPUs: ``torchrun --nproc_per_node=N stages/train_gmt.py ...`` (docs/scale.md).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from phygile.core.distributed import Ranks
 from phygile.core.io import write_json
 from phygile.core.params import load_params, section
 from phygile.gmt.config import GMTConfig
@@ -37,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     robot = G1(G1Config.from_params(params.get("robot")))
     metrics = train_gmt(cfg, gmt_cfg, dr_cfg, robot, a.motions, a.difficulty, a.out, live_dir=a.live,
                         features_dir=a.features)
+    if not Ranks.from_env().is_main:  # a torchrun rank > 0: rank 0 writes (docs/scale.md)
+        return 0
     run = {k: metrics.pop(k) for k in RUN_KEYS if k in metrics}
     run.pop("last", None)  # the last iteration's scalars are in the dvclive folder
     write_json(a.metrics, metrics)

@@ -40,7 +40,7 @@ from phygile.gmt.config import ROUTE_CLIP, ROUTE_LEVEL, ROUTE_SLOTS, GMTConfig, 
 from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, tracking_errors
 from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
 from phygile.robot.g1 import G1, NUM_DOF
-from phygile.sim.mujoco_backend import MujocoBatchSim
+from phygile.sim import make_sim
 from phygile.sim.randomization import DomainRandConfig, DomainRandomizer
 from phygile.sim.state import SimState
 
@@ -73,7 +73,7 @@ class TrackingEnv(VecEnv):
                  domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
                  sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
                  nthread: int = 0, action_origin: str = "default", auto_reset: bool = True,
-                 clip_levels: Tensor | None = None, route_width: int = 0) -> None:
+                 clip_levels: Tensor | None = None, route_width: int = 0, backend: str = "mujoco_batch") -> None:
         if action_origin not in ACTION_ORIGINS:
             raise ValueError(f"action_origin: one of {ACTION_ORIGINS}, got {action_origin!r}")
         self.action_origin = action_origin
@@ -82,7 +82,7 @@ class TrackingEnv(VecEnv):
         self.num_envs = int(num_envs)
         self.num_actions = NUM_DOF
         self.device = torch.device(device)
-        self.sim = MujocoBatchSim(robot, self.num_envs, nthread=nthread, device=self.device)
+        self.sim = make_sim(backend, robot, self.num_envs, nthread=nthread, device=self.device)
         self.dt = self.sim.dt
         self.max_episode_length = round(cfg.terminations.episode_length_s / self.dt)
         self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
@@ -113,8 +113,8 @@ class TrackingEnv(VecEnv):
         self.prev_actions = torch.zeros_like(self.actions)
         self.episode_error = torch.zeros(e, device=self.device)  # sum of the episode's per-step MPJPE (m)
         start = self.sim.state()
-        self._reset_qpos = start.qpos.double().cpu().numpy()
-        self._reset_qvel = start.qvel.double().cpu().numpy()
+        self._reset_qpos = start.qpos.double()  # (E, 36) each env's episode start: the divergence fallback
+        self._reset_qvel = start.qvel.double()
         self.num_diverged = 0
         self._obs: TensorDict
         self.reset()
@@ -148,10 +148,9 @@ class TrackingEnv(VecEnv):
         clip, frame = clip.to(self.device), frame.to(self.device)
         self.clip[ids], self.start_frame[ids] = clip, frame
         init = ref_to_sim_state(self.motion_lib.frames(clip, frame))
-        qpos, qvel = init.qpos.double().cpu().numpy(), init.qvel.double().cpu().numpy()
-        self.sim.reset(ids.cpu(), qpos, qvel)
-        np_ids = ids.cpu().numpy()
-        self._reset_qpos[np_ids], self._reset_qvel[np_ids] = qpos, qvel
+        qpos, qvel = init.qpos.double(), init.qvel.double()
+        self.sim.reset(ids, qpos, qvel)
+        self._reset_qpos[ids], self._reset_qvel[ids] = qpos, qvel
         self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)  # divergence → back to this start
         self.domain_rand.pushes.reset(ids.cpu())
         self.episode_length_buf[ids] = 0
@@ -164,13 +163,12 @@ class TrackingEnv(VecEnv):
         reference's: qpos (n, 36), qvel (n, 35), last actions (n, 29; default 0). The reference clock is kept
         (the envs track their clip from its current frame). Returns the new observations."""
         ids = env_ids.to(self.device).long().reshape(-1)
-        q = torch.as_tensor(qpos, dtype=torch.float64).reshape(-1, 36).cpu().numpy()
-        v = torch.as_tensor(qvel, dtype=torch.float64).reshape(-1, 35).cpu().numpy()
-        self.sim.reset(ids.cpu(), q, v)
-        np_ids = ids.cpu().numpy()
-        self._reset_qpos[np_ids], self._reset_qvel[np_ids] = q, v
+        q = torch.as_tensor(qpos, dtype=torch.float64).reshape(-1, 36).to(self.device)
+        v = torch.as_tensor(qvel, dtype=torch.float64).reshape(-1, 35).to(self.device)
+        self.sim.reset(ids, q, v)
+        self._reset_qpos[ids], self._reset_qvel[ids] = q, v
         self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)
-        a = torch.zeros(len(np_ids), NUM_DOF) if actions is None else torch.as_tensor(actions, dtype=torch.float32)
+        a = torch.zeros(len(ids), NUM_DOF) if actions is None else torch.as_tensor(actions, dtype=torch.float32)
         self.actions[ids] = a.to(self.device).reshape(-1, NUM_DOF)
         self.prev_actions[ids] = self.actions[ids]
         self._obs = self._observe(self.sim.state())

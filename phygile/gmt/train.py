@@ -46,6 +46,7 @@ from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
 from phygile.core.checkpoint import config_signature, content_digest, save_checkpoint
+from phygile.core.distributed import Ranks, barrier
 from phygile.core.io import write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
@@ -60,6 +61,7 @@ from phygile.gmt.moe import MoEConfig, MoEModel, scale_expert_steps
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
 from phygile.gmt.policy import load_policy, write_policy  # noqa: F401 (load_policy: re-exported)
 from phygile.robot.g1 import G1, NUM_DOF
+from phygile.sim import BACKENDS
 from phygile.sim.randomization import DomainRandConfig
 
 _CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -133,7 +135,9 @@ class GMTTrainConfig:
     nthread: int = bounded(0, ge=0)  # MuJoCo batch threads (0: all CPUs)
     torch_threads: int = bounded(1, ge=1)  # during the rollout (MuJoCo's batch threads need the cores)
     update_threads: int = bounded(0, ge=0)  # during the PPO update, when the simulator is idle (0: all CPUs)
-    device: str = "cpu"
+    device: str = "cpu"  # torch device of the policy, the update and (mujoco_warp) the simulation
+    # physics backend: mujoco.batch on the CPU, or MuJoCo Warp (GPU; Warp's CPU device where device is cpu)
+    backend: str = bounded("mujoco_batch", choices=BACKENDS)
     quiet: bool = True  # swallow rsl-rl's per-iteration console report (the progress bar shows the figures)
 
     def __post_init__(self) -> None:
@@ -262,6 +266,20 @@ class ResumableRunner(OnPolicyRunner):
                 torch.set_num_threads(rollout)
 
         self.alg.update = update_with_all_threads  # type: ignore[method-assign]
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's data-parallel setup under ``torchrun`` (NCCL, one ``cuda:<local rank>`` per process); on the
+        CPU the same PPO over gloo (how CI tests it: issue #13)."""
+        ranks = Ranks.from_env()
+        if not (ranks.distributed and torch.device(self.device).type == "cpu"):
+            super()._configure_multi_gpu()
+            return
+        self.gpu_world_size, self.is_distributed = ranks.world_size, True
+        self.gpu_local_rank, self.gpu_global_rank = ranks.local_rank, ranks.rank
+        self.cfg["multi_gpu"] = {"global_rank": ranks.rank, "local_rank": ranks.local_rank,
+                                 "world_size": ranks.world_size}
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="gloo", rank=ranks.rank, world_size=ranks.world_size)
 
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
@@ -657,14 +675,17 @@ def set_aside(ckpt_dir: Path, files: list[Path], folder: str) -> Path | None:
     return dest
 
 
-def _resume_point(ckpt_dir: Path, signature: str) -> tuple[dict[str, Any], int] | None:
+def _resume_point(ckpt_dir: Path, signature: str, tidy: bool = True) -> tuple[dict[str, Any], int] | None:
     """(state, iteration) of the newest readable checkpoint of this signature, or None.
 
-    Checkpoints of other settings are moved to ``superseded-<their signature>/`` (kept, never deleted), and
-    unreadable ones to ``unreadable/``, each with a warning naming the files.
+    With ``tidy`` (rank 0), checkpoints of other settings are moved to ``superseded-<their signature>/`` (kept,
+    never deleted), and unreadable ones to ``unreadable/``, each with a warning naming the files; the other
+    ranks of a ``torchrun`` job only read.
     """
     sig_file = ckpt_dir / "signature.json"
     old = json.loads(sig_file.read_text()).get("signature") if sig_file.is_file() else None
+    if old != signature and not tidy:
+        return None
     if old != signature:
         moved = set_aside(ckpt_dir, [f for _, f in checkpoints(ckpt_dir)], f"superseded-{str(old)[:12]}")
         if moved is not None:
@@ -678,6 +699,8 @@ def _resume_point(ckpt_dir: Path, signature: str) -> tuple[dict[str, Any], int] 
                 raise ValueError("no run state")
             return state, it
         except Exception as e:
+            if not tidy:
+                continue
             dest = set_aside(ckpt_dir, [f], "unreadable")
             log.warning("train_gmt: %s is unreadable (%s: %s); moved to %s, trying the previous one",
                         f, type(e).__name__, e, dest)
@@ -700,6 +723,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     dvclive curves back to it, so it ends with the same ``policy.pt`` and curves as an uninterrupted run.
     """
     torch.set_num_threads(max(1, cfg.torch_threads))
+    ranks = Ranks.from_env()  # under torchrun: this rank's envs and seed; rank 0 writes (phygile.core.distributed)
+    cfg = replace(cfg, device=ranks.device(cfg.device))
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -732,10 +757,11 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
                    if adaptive else UniformSampler(lib, by_duration, groups=groups, shares=shares))
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
                            action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin,
-                           clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0)
+                           clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0,
+                           backend=cfg.backend)
 
-    torch.manual_seed(cfg.seed)
-    env = make_env(cfg.num_envs, cfg.seed, cfg.stand_share, cfg.adaptive_sampling.enabled, training=True)
+    torch.manual_seed(cfg.seed + ranks.rank)
+    env = make_env(cfg.num_envs, cfg.seed + ranks.rank, cfg.stand_share, cfg.adaptive_sampling.enabled, training=True)
     curriculum = None
     if cfg.curriculum.enabled:  # Stage I: levels unlock one by one; the pool covers group 0 (not the stand)
         curriculum = LevelCurriculum(torch.tensor([lv if g == 0 else 0 for lv, g in zip(levels, groups, strict=True)]),
@@ -775,14 +801,21 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
-    resume = _resume_point(ckpt_dir, run_signature(cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)]))
+    signature = run_signature(cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)])
+    resume = _resume_point(ckpt_dir, signature) if ranks.is_main else None
+    barrier()  # the other ranks read what rank 0 left
+    if not ranks.is_main:
+        resume = _resume_point(ckpt_dir, signature, tidy=False)
     start = 0
     if resume is not None:
         state, it = resume
         runner.alg.load(state, None, strict=True)
-        restore_run_state(runner, state["infos"]["run"])
         start = it + 1
-        if live_dir is not None:
+        if ranks.is_main:  # the saved run state is rank 0's; the other ranks draw anew from their own seed
+            restore_run_state(runner, state["infos"]["run"])
+        else:
+            torch.manual_seed(cfg.seed + ranks.rank + start)
+        if live_dir is not None and ranks.is_main:
             truncate_curves(live_dir, it)
     MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
     MetricsWriter.resume = resume is not None
@@ -810,8 +843,9 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     env.cfg = gmt_cfg
     actor = runner.alg.get_policy()
     trained = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
-    save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
-                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": cfg.action_origin})
+    if ranks.is_main:
+        save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
+                    extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": cfg.action_origin})
     history = MetricsWriter.history
     steps_run = todo * cfg.num_envs * cfg.num_steps_per_env
     metrics: dict[str, Any] = {

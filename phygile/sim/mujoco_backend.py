@@ -128,6 +128,19 @@ class MujocoBatchSim:
         if m.nu != NUM_DOF or not np.array_equal(m.actuator_trnid[:, 0], self.robot.joint_ids):
             raise ValueError("expected one position actuator per joint, in JOINT_NAMES order")
 
+    # -- model fields (domain randomization) -------------------------------------------------------
+    def set_model_field(self, name: str, values: np.ndarray) -> None:
+        """Per-env values (E, ...) of a model field (``Batch.expand``: every env gets its own)."""
+        field = self.batch.expand(name)
+        values = np.asarray(values)
+        if values.shape != field.shape:
+            raise ValueError(f"set_model_field({name!r}): expected {field.shape}, got {values.shape}")
+        field[...] = values
+
+    def set_const(self) -> None:
+        """Recompute the derived model constants of every env (``mj_setConst``) after a model-field change."""
+        self.batch.set_const()
+
     # -- state in --------------------------------------------------------------------------------
     def set_fallback_state(self, qpos: torch.Tensor | np.ndarray, qvel: torch.Tensor | np.ndarray) -> None:
         """State a diverged env is reset to: (36,)/(35,) for all envs, or (E, 36)/(E, 35) per env."""

@@ -42,6 +42,9 @@ from phygile.robot.g1 import NUM_DOF
 
 if TYPE_CHECKING:
     from phygile.sim.mujoco_backend import MujocoBatchSim
+    from phygile.sim.warp_backend import MujocoWarpSim
+
+    Simulator = MujocoBatchSim | MujocoWarpSim
 
 Range = tuple[float, float]
 
@@ -121,18 +124,30 @@ def collision_geoms(model: Any) -> np.ndarray:
     return np.flatnonzero((model.geom_contype != 0) | (model.geom_conaffinity != 0))
 
 
-def apply_env_params(sim: MujocoBatchSim, params: EnvParams, torso_body: str = "torso_link") -> None:
-    """Write per-env friction, contact damping ratio and torso CoM into the batch's expanded model fields."""
-    b, m = sim.batch, sim.model
+def apply_env_params(sim: Simulator, params: EnvParams, torso_body: str = "torso_link") -> None:
+    """Write per-env friction, contact damping ratio and torso CoM into the sim's per-env model fields.
+
+    Backend-agnostic: ``sim.set_model_field(name, (E, ...) values)`` then ``sim.set_const()`` (``mujoco.batch``'s
+    ``expand`` / ``set_const``, or MuJoCo Warp's batched model arrays / ``set_const``).
+    """
+    m, e = sim.model, sim.num_envs
     geoms = collision_geoms(m)
-    friction = b.expand("geom_friction")
+
+    def per_env(name: str) -> np.ndarray:
+        base = np.asarray(getattr(m, name), dtype=np.float64)
+        return np.broadcast_to(base, (e, *base.shape)).copy()
+
+    friction = per_env("geom_friction")
     friction[:, geoms, 0] = params.friction_dynamic.numpy()[:, None]
-    solref = b.expand("geom_solref")
+    sim.set_model_field("geom_friction", friction)
+    solref = per_env("geom_solref")
     solref[:, geoms, 1] = params.damping_ratio.numpy()[:, None]
-    ipos = b.expand("body_ipos")
+    sim.set_model_field("geom_solref", solref)
+    ipos = per_env("body_ipos")
     body = m.body(torso_body).id
     ipos[:, body] = m.body_ipos[body] + params.torso_com_offset.numpy()
-    b.set_const()  # body_ipos is a set_const input
+    sim.set_model_field("body_ipos", ipos)
+    sim.set_const()  # body_ipos is a set_const input
 
 
 class PushScheduler:
@@ -169,7 +184,7 @@ class DomainRandomizer:
     ``push()`` then ``sim.step(...)``; at episode resets ``pushes.reset(env_ids)`` restarts the timers.
     """
 
-    def __init__(self, cfg: DomainRandConfig, sim: MujocoBatchSim, seed: int = 0) -> None:
+    def __init__(self, cfg: DomainRandConfig, sim: Simulator, seed: int = 0) -> None:
         self.cfg, self.sim = cfg, sim
         self.gen = torch.Generator().manual_seed(int(seed))
         self.params = sample_env_params(cfg, sim.num_envs, self.gen)
