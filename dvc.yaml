@@ -204,6 +204,7 @@ stages:
         - phygile/asfo/mirror.py
         - phygile/core/__init__.py
         - phygile/core/checkpoint.py
+        - phygile/core/distributed.py
         - phygile/core/io.py
         - phygile/core/params.py
         - phygile/core/progress.py
@@ -308,6 +309,7 @@ stages:
       - phygile/asfo/mirror.py
       - phygile/core/__init__.py
       - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
       - phygile/core/io.py
       - phygile/core/params.py
       - phygile/core/progress.py
@@ -557,6 +559,7 @@ stages:
       - phygile/asfo/mirror.py
       - phygile/core/__init__.py
       - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
       - phygile/core/io.py
       - phygile/core/params.py
       - phygile/core/progress.py
@@ -674,14 +677,7 @@ stages:
       - phygile/__init__.py
       - phygile/asfo/__init__.py
       - phygile/asfo/mirror.py
-      - phygile/core/__init__.py
-      - phygile/core/checkpoint.py
-      - phygile/core/gl.py
-      - phygile/core/io.py
-      - phygile/core/params.py
-      - phygile/core/progress.py
-      - phygile/core/rotations.py
-      - phygile/core/text_encoder.py
+      - phygile/core
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py

@@ -149,6 +149,7 @@ train_diffusion:          # the generator at the paper's size (appendix "Motion 
   seed: 0
   threads: 16
   encoder: models/distilbert-base-uncased   # (paper) frozen DistilBERT, a local HF folder
+  device: cuda             # torchrun --nproc_per_node=N stages/train_diffusion.py ... (docs/scale.md)
   model:
     d_model: 512          # (paper)
     n_layers: 8           # (paper)

@@ -146,6 +146,7 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
   seed: 0
   threads: 2
   encoder: null           # null = bundled MiniLM; a local HF folder (e.g. DistilBERT) needs model.enc_dim 768
+  device: cpu             # cpu | cuda (under torchrun: one GPU per rank; docs/scale.md)
   model:
     d_model: 128
     n_layers: 4

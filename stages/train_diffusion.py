@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from phygile.core.distributed import Ranks
 from phygile.core.io import write_json
 from phygile.core.params import load_params, section
 from phygile.gen.config import GenConfig
@@ -37,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
                   live=Path(a.live) if a.live else None)
     summary = train_generator(TrainConfig.from_params(p), GenConfig.from_params(model_p), paths)
     resumed = summary.pop("resumed_from")  # run history, not a result: kept out of the DVC metrics
+    if not Ranks.from_env().is_main:  # a torchrun rank > 0: rank 0 writes (docs/scale.md)
+        return 0
     write_json(a.summary or Path(a.out) / "summary.json", summary)
     print(f"train_diffusion[{a.variant}]: resumed from step {resumed}; {summary}")
     return 0

@@ -340,3 +340,67 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
     assert jump.with_suffix(".mcap").is_file() and (tmp_path / "perf" / "jump_reference.csv").is_file()
     assert main([*p, "perform", "x", "--model", str(gen), "--policy", str(tmp_path / "nope.pt"), "--out",
                  str(jump)]) == 2
+
+
+GEN_DDP = """
+import sys
+from pathlib import Path
+
+import torch
+
+import phygile.gen.train as T
+from phygile.core.distributed import Ranks
+from phygile.gen.config import GenConfig
+
+d, out, tiny = Path(sys.argv[1]), Path(sys.argv[2]), eval(sys.argv[3])
+made, drawn = [], []
+init, sample = T.Generator.__init__, T.MotionTextData.sample_batch
+
+
+def record_init(self, *a, **k):
+    init(self, *a, **k)
+    made.append(self)
+
+
+def record_sample(self, *a, **k):
+    batch = sample(self, *a, **k)
+    drawn.append(float(batch["x0"].sum()))
+    return batch
+
+
+T.Generator.__init__, T.MotionTextData.sample_batch = record_init, record_sample
+paths = T.Paths(d / "features", d / "motions.parquet", d / "stats.json", d / "asfo.parquet", d / "difficulty.parquet",
+                out)
+tcfg = T.TrainConfig(steps=3, batch_size=4, max_frames=30, ckpt_every=3, log_every=1, val_every=3, warmup=1, threads=1)
+T.train_generator(tcfg, GenConfig(**tiny), paths, progress=False)
+rank = Ranks.from_env().rank
+torch.save({"model": made[0].state_dict(), "drawn": drawn}, out.parent / f"gen_rank{rank}.pt")
+"""
+
+
+def test_generator_two_gloo_ranks_agree_and_only_rank0_writes(run_dir, tmp_path):
+    """torchrun with 2 CPU ranks (gloo): each rank its own batches, averaged gradients → identical weights."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    import torch
+
+    script = tmp_path / "gen_ddp.py"
+    script.write_text(GEN_DDP)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")}
+    cmd = [os.path.abspath(sys.executable), "-m", "torch.distributed.run", "--nproc_per_node=2",
+           f"--master_port={port}", str(script), str(run_dir), str(tmp_path / "gen"), repr(TINY)]
+    run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    r0, r1 = (torch.load(tmp_path / f"gen_rank{r}.pt", weights_only=True) for r in (0, 1))
+    assert r0["drawn"] != r1["drawn"]  # different batches ...
+    assert all(torch.equal(v, r1["model"][k]) for k, v in r0["model"].items())  # ... the same model
+    single = torch.load(tmp_path / "gen" / "generator.pt", weights_only=True)
+    assert all(torch.equal(v, r0["model"][k]) for k, v in single.items())  # rank 0 wrote it
+    assert sorted(p.name for p in (tmp_path / "gen").iterdir()) == ["ckpt.pt", "feature_stats.json",
+                                                                    "generator.json", "generator.pt"]

@@ -6,6 +6,11 @@ which a killed run resumes with no lost step beyond the last checkpoint (only a 
 and the same input bytes: features, motions, stats, ASFO, labels), dvclive curves, and a final
 ``generator.pt`` (state dict, loaded with ``weights_only=True``) + ``generator.json`` (configs, encoder,
 feature stats) that :mod:`phygile.gen.inference` reads.
+
+``device`` puts the model and its batches on a GPU; under ``torchrun`` (issue #13) every rank draws its own
+batches (seed + rank), starts from rank 0's weights, averages the gradients over the ranks before each step
+(so the ranks stay identical: ``batch_size`` is per rank), and rank 0 alone writes checkpoints, curves and
+the generator (:mod:`phygile.core.distributed`).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from phygile.core.checkpoint import (
     rng_state,
     save_checkpoint,
 )
+from phygile.core.distributed import Ranks, average_gradients, broadcast_parameters, init_process_group
 from phygile.core.io import atomic_path, write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress as progress_bar
@@ -57,13 +63,14 @@ class TrainConfig:
     seed: int = 0
     threads: int = bounded(2, ge=1)
     encoder: str | None = None  # null = bundled MiniLM
+    device: str = "cpu"  # "cuda": the model and its batches on the GPU (under torchrun: cuda:<local rank>)
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> TrainConfig:
         return from_params(cls, p, "train_diffusion")
 
 
-RESUMABLE_FIELDS = ("steps", "ckpt_every", "log_every", "val_every")
+RESUMABLE_FIELDS = ("steps", "ckpt_every", "log_every", "val_every", "device")
 
 
 @dataclass
@@ -94,8 +101,11 @@ def _val_loss(model: Generator, batch: dict[str, torch.Tensor], seed: int) -> fl
 def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) and write ``generator.pt`` / ``generator.json`` into ``paths.out``."""
     torch.set_num_threads(tcfg.threads)
+    ranks = Ranks.from_env()
+    device = ranks.device(tcfg.device)
+    init_process_group(ranks, device)
     torch.manual_seed(tcfg.seed)
-    rng = np.random.default_rng(tcfg.seed)
+    rng = np.random.default_rng(tcfg.seed + ranks.rank)
     stats = FeatureStats.load(paths.stats)
     encoder = cached_encoder(tcfg.encoder)
     if encoder.dim != gcfg.enc_dim:
@@ -108,8 +118,9 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         val_batch = val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
     except ValueError:
         val_batch = None
-    model = Generator(gcfg)
+    model = Generator(gcfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    params = list(model.parameters())
     # what shapes the optimisation trajectory (params and the bytes of every input the data are read from);
     # the step budget and logging cadence may change on resume
     data_files = [*sorted(Path(paths.features).glob("*.parquet")), paths.motions, paths.stats, paths.asfo,
@@ -124,26 +135,39 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
-        restore_rng(rng, state["numpy_rng"])
-        torch.set_rng_state(state["torch_rng"])
         start = int(state["step"])
         logs = {k: float(v) for k, v in state.get("logs", {}).items()}
-    live = _live(paths.live, resume=start > 0)
+        if ranks.is_main:  # an exact resume; the saved RNG is rank 0's, the other ranks draw anew
+            restore_rng(rng, state["numpy_rng"])
+            torch.set_rng_state(state["torch_rng"])
+        else:
+            rng = np.random.default_rng(tcfg.seed + ranks.rank + start)
+    if ranks.distributed:
+        broadcast_parameters(model)  # identical starting weights on every rank
+        torch.manual_seed(tcfg.seed + ranks.rank + start)  # each rank its own timesteps and noise
+    live = _live(paths.live, resume=start > 0) if ranks.is_main else None
     model.train()
     history: list[dict[str, float]] = []
     val_loss = math.nan
     bar = progress_bar(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
-                       disable=not progress, initial=start, total=tcfg.steps)
+                       disable=not (progress and ranks.is_main), initial=start, total=tcfg.steps)
+    if val_batch is not None and device != "cpu":
+        val_batch = {k: v.to(device) for k, v in val_batch.items()}
     for step in bar:
         batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
+        if device != "cpu":
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
         for group in opt.param_groups:
             group["lr"] = _lr(step, tcfg)
         loss, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"])
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        average_gradients(params)  # under torchrun: the mean gradient of all ranks' batches (no-op otherwise)
         torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
         opt.step()
         done = step + 1
+        if not ranks.is_main:
+            continue
         if val_batch is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
             val_loss = _val_loss(model, val_batch, tcfg.seed)
         if done % tcfg.log_every == 0 or done == tcfg.steps:
@@ -159,7 +183,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
             save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
                                         "torch_rng": torch.get_rng_state(), "logs": dict(logs)})
-    if val_batch is not None:
+    if val_batch is not None and ranks.is_main:
         val_loss = _val_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     if live is not None:
         # nothing ran in this call: leave the final figures in the live folder unless it already has them
@@ -170,7 +194,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                     live.log_metric(f"train_diffusion/{k}", v)
         live.end()
     fps = float(load_clips(paths.features)["fps"].iloc[0])
-    save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
+    if ranks.is_main:
+        save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
     return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
             "final_loss": logs.get("loss"), "final_x0_mse": logs.get("x0_mse"),
             "val_x0_mse": None if math.isnan(val_loss) else val_loss, "parameters": sum(p.numel() for p in model.parameters()),
@@ -187,7 +212,12 @@ def _live(path: Path | None, resume: bool) -> Any:
 
 def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path, fps: float) -> None:
     with atomic_path(out / "generator.pt") as tmp:
-        torch.save(model.state_dict(), tmp)
+        state = model.state_dict()
+        if any(v.device.type != "cpu" for v in state.values()):  # device-free: loads anywhere
+            meta = getattr(state, "_metadata", None)
+            state = type(state)((k, v.cpu()) for k, v in state.items())
+            state._metadata = meta  # type: ignore[attr-defined]
+        torch.save(state, tmp)
     with atomic_path(out / "feature_stats.json") as tmp:
         shutil.copyfile(stats, tmp)
     write_json(out / "generator.json",

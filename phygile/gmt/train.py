@@ -46,7 +46,7 @@ from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
 from phygile.core.checkpoint import config_signature, content_digest, save_checkpoint
-from phygile.core.distributed import Ranks, barrier
+from phygile.core.distributed import Ranks, barrier, init_process_group
 from phygile.core.io import write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
@@ -278,8 +278,7 @@ class ResumableRunner(OnPolicyRunner):
         self.gpu_local_rank, self.gpu_global_rank = ranks.local_rank, ranks.rank
         self.cfg["multi_gpu"] = {"global_rank": ranks.rank, "local_rank": ranks.local_rank,
                                  "world_size": ranks.world_size}
-        if not torch.distributed.is_initialized():
-            torch.distributed.init_process_group(backend="gloo", rank=ranks.rank, world_size=ranks.world_size)
+        init_process_group(ranks, self.device)
 
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
