@@ -34,11 +34,11 @@ SCRIPT = textwrap.dedent("""
     from phygile.robot import G1
     from phygile.sim.randomization import DomainRandConfig
 
-    d = Path(sys.argv[1])
+    d, iterations = Path(sys.argv[1]), int(sys.argv[2])
     ranks = Ranks.from_env()
     robot = G1()
     data = d / f"data{ranks.rank}"  # each rank its own copy of the same clips
-    data.mkdir()
+    data.mkdir(exist_ok=True)
     rng = np.random.default_rng(7)
     clips = [generate_clip(f, rng, robot, 30.0, 2.0, cid=f"{f}_0")[0] for f in ("stand", "wave")]
     write_motions(data / "motions.parquet", clips)
@@ -60,13 +60,13 @@ SCRIPT = textwrap.dedent("""
         first_reset.setdefault("start_frame", self.start_frame.clone())
 
     T.TrackingEnv.reset_envs = record_reset
-    cfg = T.GMTTrainConfig(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
+    cfg = T.GMTTrainConfig(num_envs=4, iterations=iterations, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
                            num_mini_batches=2, actor_hidden_dims=(32,), critic_hidden_dims=(32,), eval_steps=4,
                            nthread=1, stand_share=0.0)
     T.train_gmt(cfg, GMTConfig(), DomainRandConfig(), robot, data / "motions.parquet", data / "difficulty.parquet",
                 d / "run")
     torch.save({"actor": seen["actor"].state_dict(), "start_frame": first_reset["start_frame"],
-                "world": ranks.world_size}, d / f"rank{ranks.rank}.pt")
+                "world": ranks.world_size}, d / f"rank{ranks.rank}_{iterations}.pt")
 """)
 
 
@@ -95,14 +95,23 @@ def test_two_gloo_ranks_agree_on_weights_and_only_rank0_writes(tmp_path: Path) -
     script = tmp_path / "ddp.py"
     script.write_text(SCRIPT)
     env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")}
-    cmd = [os.path.abspath(sys.executable), "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={_free_port()}",
-           str(script), str(tmp_path)]
-    run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
-    assert r0["world"] == r1["world"] == 2
-    for name, w in r0["actor"].items():
-        assert torch.equal(w, r1["actor"][name]), f"actor weight {name} differs between the ranks"
+
+    def run(iterations: int) -> tuple[dict, dict]:
+        cmd = [os.path.abspath(sys.executable), "-m", "torch.distributed.run", "--nproc_per_node=2",
+               f"--master_port={_free_port()}", str(script), str(tmp_path), str(iterations)]
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+        r0, r1 = (torch.load(tmp_path / f"rank{r}_{iterations}.pt", weights_only=True) for r in (0, 1))
+        assert r0["world"] == r1["world"] == 2
+        for name, w in r0["actor"].items():
+            assert torch.equal(w, r1["actor"][name]), f"actor weight {name} differs between the ranks"
+        return r0, r1
+
+    r0, r1 = run(2)
     assert not torch.equal(r0["start_frame"], r1["start_frame"])  # each rank its own envs (seed + rank)
     ckpts = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("model_*.pt"))
     assert ckpts == ["model_0.pt", "model_1.pt"] and (tmp_path / "run" / "policy.pt").is_file()
+    # resumed by both ranks from model_1 (rank 1 reads rank 0's checkpoint): one more iteration, still in step
+    a0, _ = run(3)
+    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("model_*.pt"))[-1] == "model_2.pt"
+    assert any(not torch.equal(w, r0["actor"][k]) for k, w in a0["actor"].items())

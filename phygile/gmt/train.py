@@ -723,6 +723,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     """
     torch.set_num_threads(max(1, cfg.torch_threads))
     ranks = Ranks.from_env()  # under torchrun: this rank's envs and seed; rank 0 writes (phygile.core.distributed)
+    signature_cfg = cfg  # the device as configured ("cuda"), the same on every rank
     cfg = replace(cfg, device=ranks.device(cfg.device))
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
@@ -800,7 +801,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
-    signature = run_signature(cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)])
+    signature = run_signature(signature_cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)])
     resume = _resume_point(ckpt_dir, signature) if ranks.is_main else None
     barrier()  # the other ranks read what rank 0 left
     if not ranks.is_main:
