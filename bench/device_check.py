@@ -43,7 +43,7 @@ from phygile.gen.sampler import Generator
 from phygile.gmt import GMTConfig, MotionLibrary
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.train import GMTTrainConfig
-from phygile.robot import G1
+from phygile.robot import G1, G1Config
 from phygile.sim.randomization import DomainRandConfig
 from phygile.sim.warp_backend import MujocoWarpSim
 
@@ -146,9 +146,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--gen-batch", type=int, default=None, help="default: train_diffusion.batch_size")
     ap.add_argument("--gen-frames", type=int, default=None, help="default: train_diffusion.max_frames")
     ap.add_argument("--skip-generator", action="store_true")
+    ap.add_argument("--mjcf", default=None, help="G1 MJCF (default: robot.mjcf of the params, else Menagerie's)")
     args = ap.parse_args(argv)
     params = load_params(args.params)
-    robot = G1()
+    robot_params = dict(params.get("robot") or {})
+    if args.mjcf:
+        robot_params["mjcf"] = args.mjcf
+    robot = G1(G1Config.from_params(robot_params))
     name = torch.cuda.get_device_name(args.device) if torch.device(args.device).type == "cuda" else "cpu"
     print(f"device {name}, torch {torch.__version__}, params {args.params}")
     base = GMTTrainConfig.from_params(section(params, "train_gmt"))
