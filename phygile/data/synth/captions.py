@@ -35,10 +35,7 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
               "{s} steps forward with the {side} foot into a lunge"),
     "jog": ("{s} jogs forward {adv}", "{s} jogs {adv}", "{s} runs at a light jog"),
     "run": ("{s} runs forward {adv}", "{s} runs ahead", "{s} runs {adv} in a straight line"),
-    # half the jump captions name no count: prompts rarely do ("jumps up and down"), and a model that only ever
-    # saw "jumps in place twice" did not leave the floor for "jumps in place" (docs/evaluation.md, action checks)
-    "jump": ("{s} jumps in place {count}", "{s} hops up and down {count}", "{s} jumps up {count}",
-             "{s} jumps in place", "{s} jumps up and down", "{s} hops in place"),
+    "jump": ("{s} jumps in place {count}", "{s} hops up and down {count}", "{s} jumps up {count}"),
     "kick": ("{s} kicks with {poss} {side} leg", "{s} kicks forward with the {side} foot", "{s} does a {side} kick"),
     "jump_forward": ("{s} jumps forward", "{s} jumps forward with both feet", "{s} hops forward on both feet"),
     "crouch": ("{s} crouches down low", "{s} squats deep and stays low", "{s} crouches and stands back up"),
