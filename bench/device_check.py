@@ -35,7 +35,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from env_throughput import WARMUP, _bench_clips
-from train_throughput import loop_rate
+from train_throughput import _sync, loop_rate
 
 from phygile.core.params import load_params, section
 from phygile.gen.config import GenConfig
@@ -46,11 +46,6 @@ from phygile.gmt.train import GMTTrainConfig
 from phygile.robot import G1, G1Config
 from phygile.sim.randomization import DomainRandConfig
 from phygile.sim.warp_backend import MujocoWarpSim
-
-
-def _sync(device: str) -> None:
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _rate(fn: Any, n: int, steps: int, device: str) -> float:

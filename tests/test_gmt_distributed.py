@@ -6,15 +6,12 @@ gradients), simulate different envs (their own seeds), and only rank 0 may write
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pytest
 import torch
+from stage_runner import torchrun
 
 from phygile.core.distributed import Ranks
 
@@ -70,12 +67,6 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_ranks_from_env(monkeypatch: pytest.MonkeyPatch) -> None:
     for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK"):
         monkeypatch.delenv(k, raising=False)
@@ -94,12 +85,9 @@ def test_ranks_from_env(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_two_gloo_ranks_agree_on_weights_and_only_rank0_writes(tmp_path: Path) -> None:
     script = tmp_path / "ddp.py"
     script.write_text(SCRIPT)
-    env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")}
 
     def run(iterations: int) -> tuple[dict, dict]:
-        cmd = [os.path.abspath(sys.executable), "-m", "torch.distributed.run", "--nproc_per_node=2",
-               f"--master_port={_free_port()}", str(script), str(tmp_path), str(iterations)]
-        out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        out = torchrun(script, str(tmp_path), str(iterations))
         assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
         r0, r1 = (torch.load(tmp_path / f"rank{r}_{iterations}.pt", weights_only=True) for r in (0, 1))
         assert r0["world"] == r1["world"] == 2

@@ -380,22 +380,12 @@ torch.save({"model": made[0].state_dict(), "drawn": drawn}, out.parent / f"gen_r
 
 def test_generator_two_gloo_ranks_agree_and_only_rank0_writes(run_dir, tmp_path):
     """torchrun with 2 CPU ranks (gloo): each rank its own batches, averaged gradients → identical weights."""
-    import os
-    import socket
-    import subprocess
-    import sys
-
     import torch
+    from stage_runner import torchrun
 
     script = tmp_path / "gen_ddp.py"
     script.write_text(GEN_DDP)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {k: v for k, v in os.environ.items() if k not in ("WORLD_SIZE", "RANK", "LOCAL_RANK")}
-    cmd = [os.path.abspath(sys.executable), "-m", "torch.distributed.run", "--nproc_per_node=2",
-           f"--master_port={port}", str(script), str(run_dir), str(tmp_path / "gen"), repr(TINY)]
-    run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    run = torchrun(script, str(run_dir), str(tmp_path / "gen"), repr(TINY))
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     r0, r1 = (torch.load(tmp_path / f"gen_rank{r}.pt", weights_only=True) for r in (0, 1))
     assert r0["drawn"] != r1["drawn"]  # different batches ...
