@@ -542,14 +542,95 @@ stages:
           persist: true
           x: step
 
+  finetune_gen:
+    cmd: python stages/finetune_gen.py --generator models/gen/ours --policy models/gmt_ft/policy.pt --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --asfo data/processed/asfo.parquet --features data/processed/features --out models/gen/ours_ft --live metrics/finetune_gen --metrics metrics/finetune_gen.json
+    deps:
+      - stages/finetune_gen.py
+      - models/gen/ours
+      - models/gmt_ft/policy.pt
+      - data/processed/motions.parquet
+      - data/processed/difficulty.parquet
+      - data/processed/asfo.parquet
+      - data/processed/features
+      - phygile/__init__.py
+      - phygile/asfo/__init__.py
+      - phygile/asfo/mirror.py
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/text_encoder.py
+      - phygile/data/__init__.py
+      - phygile/data/captions.py
+      - phygile/data/errors.py
+      - phygile/data/formats.py
+      - phygile/data/ingest.py
+      - phygile/data/mirror.py
+      - phygile/data/motion.py
+      - phygile/features/__init__.py
+      - phygile/features/dataset.py
+      - phygile/features/extract.py
+      - phygile/features/inverse.py
+      - phygile/features/layout.py
+      - phygile/features/mirror.py
+      - phygile/features/stats.py
+      - phygile/finetune/__init__.py
+      - phygile/finetune/execute.py
+      - phygile/finetune/generator.py
+      - phygile/finetune/horizon.py
+      - phygile/finetune/tracker.py
+      - phygile/gen
+      - phygile/gmt/__init__.py
+      - phygile/gmt/adaptive.py
+      - phygile/gmt/config.py
+      - phygile/gmt/curriculum.py
+      - phygile/gmt/env.py
+      - phygile/gmt/expansion.py
+      - phygile/gmt/math.py
+      - phygile/gmt/mdp
+      - phygile/gmt/moe.py
+      - phygile/gmt/motion_lib.py
+      - phygile/gmt/policy.py
+      - phygile/gmt/train.py
+      - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/floor.py
+      - phygile/robot/g1.py
+      - phygile/robot/kinematics.py
+      - phygile/sim
+    params:
+      - finetune_gen
+      - perform
+      - features
+      - gmt
+      - robot
+    outs:
+      - models/gen/ours_ft:
+          persist: true     # keeps ckpt.pt so a killed run resumes (a checkpoint of other settings is ignored)
+    metrics:
+      - metrics/finetune_gen.json:
+          cache: false
+      - metrics/finetune_gen/metrics.json:
+          cache: false
+          persist: true
+    plots:
+      - metrics/finetune_gen/plots/metrics:
+          cache: false
+          persist: true
+          x: step
+
   evaluate:
-    cmd: python stages/evaluate.py --evaluator models/evaluator/evaluator.pt --generator models/gen/ours --policy models/gmt/policy.pt --finetuned models/gmt_ft/policy.pt --features data/processed/features --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --tracking metrics/tracking.md --rollouts rollouts_perform --metrics metrics/report.json --report metrics/report.md --plots metrics/report
+    cmd: python stages/evaluate.py --evaluator models/evaluator/evaluator.pt --generator models/gen/ours --policy models/gmt/policy.pt --finetuned models/gmt_ft/policy.pt --finetuned-generator models/gen/ours_ft --features data/processed/features --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --tracking metrics/tracking.md --rollouts rollouts_perform --metrics metrics/report.json --report metrics/report.md --plots metrics/report
     deps:
       - stages/evaluate.py
       - models/evaluator/evaluator.pt
       - models/gen/ours
       - models/gmt/policy.pt
       - models/gmt_ft/policy.pt
+      - models/gen/ours_ft
       - data/processed/features
       - data/processed/motions.parquet
       - data/processed/difficulty.parquet

@@ -438,6 +438,22 @@ finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, gene
   learning_rate: null     # null: the trained run's adaptive rate goes on
   seed: 0
 
+finetune_gen:             # the generator fine-tuned on what the fine-tuned tracker executed (an extension: docs/finetune.md)
+  rounds: 3
+  prompts: 512             # training captions rolled out per round (generate-simulate-select)
+  seconds: 6.0
+  keep: executed          # executed: prompts executed to the end | partial: also what ran before a failure
+  min_generated_s: 1.0    # keep: partial - generated seconds executed before the failure
+  steps: 2000              # optimizer steps per round (train_diffusion's loss)
+  batch_size: 32
+  lr: 1.0e-4
+  warmup: 20
+  executed_share: 0.2     # draw probability of the kept motions; the rest replays the train split
+  ckpt_every: 50
+  log_every: 10
+  seed: 0
+  threads: 2
+
 evaluate:                 # final report: execution / generation / tracking tables
   seconds: 6.0            # cap on each test pair's length
   max_pairs: null

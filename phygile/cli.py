@@ -288,6 +288,7 @@ def check_all_sections(params: dict) -> list[str]:
     from phygile.eval.generation import EvalGenConfig
     from phygile.eval.train_evaluator import TrainEvaluatorConfig
     from phygile.features.extract import FeatureConfig
+    from phygile.finetune.generator import FinetuneGenConfig
     from phygile.finetune.horizon import PerformConfig
     from phygile.finetune.tracker import FinetuneGMTConfig
     from phygile.gen.config import GenConfig
@@ -324,7 +325,8 @@ def check_all_sections(params: dict) -> list[str]:
         "gmt": GMTConfig.from_params, "domain_rand": DomainRandConfig.from_params,
         "train_gmt": GMTTrainConfig.from_params, "eval_tracking": TrackingEvalConfig.from_params,
         "previews": PreviewsConfig.from_params, "perform": PerformConfig.from_params,
-        "finetune_gmt": FinetuneGMTConfig.from_params, "evaluate": EvaluateConfig.from_params,
+        "finetune_gmt": FinetuneGMTConfig.from_params, "finetune_gen": FinetuneGenConfig.from_params,
+        "evaluate": EvaluateConfig.from_params,
     }
     for name in params:
         checks[name](params[name] or {})

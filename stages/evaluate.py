@@ -1,5 +1,6 @@
 """DVC stage ``evaluate``: the final report — execution table (GT clips / Ours / Ours [Fine-tuned] / Ours w/o
-prefix guidance, per difficulty level), the generation table with the fine-tuned row, the tracking table;
+prefix guidance, per difficulty level; with ``--finetuned-generator`` the fine-tuned generator's rows), the
+generation table with the fine-tuned rows, the tracking table;
 ``metrics/report.md``, ``metrics/report.json``, ``dvc plots`` CSVs and MCAP rollouts of the loop.
 
 Params: ``evaluate``, ``perform``, ``gmt``, ``robot``.
@@ -27,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--generator", default="models/gen/ours")
     ap.add_argument("--policy", default="models/gmt/policy.pt", help="the trained tracker")
     ap.add_argument("--finetuned", default="models/gmt_ft/policy.pt", help="the fine-tuned tracker")
+    ap.add_argument("--finetuned-generator", default=None,
+                    help="the fine-tuned generator (finetune_gen): adds its rows; none by default")
     ap.add_argument("--features", default="data/processed/features")
     ap.add_argument("--motions", default="data/processed/motions.parquet")
     ap.add_argument("--difficulty", default="data/processed/difficulty.parquet")
@@ -42,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     robot = G1(G1Config.from_params(params.get("robot")))
     result, perf = evaluate(cfg, pcfg, GMTConfig.from_params(section(params, "gmt")), robot, Path(a.evaluator),
                             Path(a.generator), {"trained": Path(a.policy), "finetuned": Path(a.finetuned)},
-                            Path(a.features), Path(a.motions), Path(a.difficulty))
+                            Path(a.features), Path(a.motions), Path(a.difficulty),
+                            finetuned_generator=Path(a.finetuned_generator) if a.finetuned_generator else None)
     write_json(a.metrics, result)
     tracking = Path(a.tracking).read_text(encoding="utf-8") if Path(a.tracking).is_file() else None
     report = markdown_report(result, tracking)

@@ -184,3 +184,20 @@ def test_lengths_off_the_control_grid_end(robot, seconds, segments):
     (res,) = perform(gen, tr, ["x"], seconds, PerformConfig(candidates=1, max_tries=1))
     assert res.success and [round(s.seconds * 50) for s in res.segments] == segments
     assert res.executed.num_frames == 26 + sum(segments) and tr.calls == 1 + len(segments)
+
+
+def test_generator_finetuning_keeps_what_was_executed(robot):
+    """finetune_gen's filter: a prompt executed to the end is kept whole (the standing start and every accepted
+    segment, as executed); one that failed only under ``keep: partial`` and with enough generated motion."""
+    from phygile.finetune.generator import FinetuneGenConfig, kept_motion
+
+    gen = FakeGen(robot)
+    ok = perform(gen, ScriptedTracker(robot), ["a person stands"], 2.0, PerformConfig(candidates=1))[0]
+    fails_late = ScriptedTracker(robot, fail=lambda call, i: call > 2)  # standing start and segment 0, then falls
+    bad = perform(gen, fails_late, ["a person jumps"], 3.0, PerformConfig(candidates=1, max_tries=1))[0]
+    assert ok.success and not bad.success and bad.generated_executed_s == pytest.approx(1.0)
+    strict = FinetuneGenConfig()
+    clip = kept_motion(ok, strict)
+    assert clip is ok.executed and clip.num_frames == 126 and kept_motion(bad, strict) is None
+    assert kept_motion(bad, FinetuneGenConfig(keep="partial", min_generated_s=1.0)) is bad.executed
+    assert kept_motion(bad, FinetuneGenConfig(keep="partial", min_generated_s=1.5)) is None

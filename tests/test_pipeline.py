@@ -265,9 +265,10 @@ def test_gmt_stages_through_the_cli(run_dir, tmp_path):
     assert "| GMT (PPO, MLP) | unlabeled | 1 |" in (ext / "tracking.md").read_text()
 
 
-def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
-    """train_gmt (tiny) → finetune_gmt → evaluate → `phygile perform`: every output is written, the report has
-    every row, a killed fine-tuning resumes after its last round, and perform explains a missing tracker."""
+def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path, monkeypatch):
+    """train_gmt (tiny) → finetune_gmt → finetune_gen → evaluate → `phygile perform`: every output is written, the
+    report has every row, a killed fine-tuning resumes after its last round, and perform explains a missing
+    tracker."""
     params = yaml.safe_load((run_dir / "params.yaml").read_text())
     params["train_gmt"].update(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
                                num_mini_batches=2, actor_hidden_dims=[32], critic_hidden_dims=[32], eval_steps=5,
@@ -308,17 +309,22 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
     assert run_stage("finetune_gmt", *other) == 0
     c = torch.load(tmp_path / "gmt_ft2" / "policy.pt", weights_only=True)
     assert all(torch.equal(a[sd][k], c[sd][k]) for k in a[sd])
+    gft = _finetune_generator(run_dir, tmp_path, p, gen, ft / "policy.pt", monkeypatch)
     assert run_stage("train_evaluator", *p, "--motions", str(run_dir / "motions.parquet"), "--features",
                      str(run_dir / "features"), "--out", str(tmp_path / "ev"), "--metrics", str(tmp_path / "ev.json")) == 0
     out = tmp_path / "report"
     assert run_stage("evaluate", *p, "--evaluator", str(tmp_path / "ev" / "evaluator.pt"), "--generator", str(gen),
-                     "--policy", str(gmt / "policy.pt"), "--finetuned", str(ft / "policy.pt"), *data, "--tracking",
+                     "--policy", str(gmt / "policy.pt"), "--finetuned", str(ft / "policy.pt"), "--finetuned-generator",
+                     str(gft), *data, "--tracking",
                      str(tmp_path / "none.md"), "--rollouts", str(out / "roll"), "--metrics", str(out / "r.json"),
                      "--report", str(out / "r.md"), "--plots", str(out)) == 0
     res = json.loads((out / "r.json").read_text())
     assert set(res["execution"]) == {"gt/trained", "gt/finetuned", "no_prefix/trained", "no_prefix/finetuned",
-                                     "ours", "ours_ft"}
-    assert res["protocol"]["pairs"] == 3 and set(res["generation"]) == {"gt", "ours", "ours_ft"}
+                                     "ours", "ours_ft", "no_prefix_gft", "ours_gft"}
+    assert res["protocol"]["pairs"] == 3
+    assert set(res["generation"]) == {"gt", "ours", "ours_ft", "ours_gft", "ours_gft_executed"}
+    assert "| Ours [Fine-tuned + generator] (fine-tuned GMT) |" in (out / "r.md").read_text()
+    assert (out / "roll" / "finetuned_generator.mcap").is_file()
     for row in res["execution"].values():
         assert 0.0 <= row["overall"]["executed"] <= 1.0 and row["overall"]["pairs"] == 3
     md = (out / "r.md").read_text()
@@ -340,6 +346,62 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path):
     assert jump.with_suffix(".mcap").is_file() and (tmp_path / "perf" / "jump_reference.csv").is_file()
     assert main([*p, "perform", "x", "--model", str(gen), "--policy", str(tmp_path / "nope.pt"), "--out",
                  str(jump)]) == 2
+
+
+def _finetune_generator(run_dir, tmp_path, p, gen, policy, monkeypatch):
+    """finetune_gen with the tiny models: kept motions are what was executed, captioned with their prompt; a run
+    killed mid-training resumes from its checkpoint and ends with the uninterrupted run's weights and metrics."""
+    import torch
+
+    import phygile.finetune.generator as G
+    from phygile.data.motion import read_motions
+    from phygile.gen.inference import TextToMotion
+
+    params = yaml.safe_load(Path(p[1]).read_text())
+    # keep: partial with no minimum keeps the standing start too: the 1-iteration tracker executes little else
+    params["finetune_gen"].update(rounds=2, prompts=2, seconds=1.0, keep="partial", min_generated_s=0.0, steps=3,
+                                  batch_size=4, warmup=1, ckpt_every=2, log_every=1, threads=1)
+    params["perform"]["stand_s"] = 1.0  # ≥ 16 frames at 30 fps: a standing start alone is a training window
+    cfg_path = tmp_path / "params_gen.yaml"
+    cfg_path.write_text(yaml.safe_dump(params))
+
+    def run(out):
+        return run_stage("finetune_gen", "--params", str(cfg_path), "--generator", str(gen), "--policy", str(policy),
+                         "--motions", str(run_dir / "motions.parquet"), "--difficulty", str(run_dir / "difficulty.parquet"),
+                         "--asfo", str(run_dir / "asfo.parquet"), "--features", str(run_dir / "features"), "--out",
+                         str(out), "--metrics", str(out.parent / f"{out.name}.json"))
+
+    whole = tmp_path / "gen_ft_whole"
+    assert run(whole) == 0
+    m = json.loads((tmp_path / "gen_ft_whole.json").read_text())
+    assert [r["round"] for r in m["rounds"]] == [0, 1] and m["executed_clips"] == sum(r["kept_clips"] for r in m["rounds"])
+    assert m["executed_clips"] >= 2 and m["rounds"][0]["trained_steps"] == 3
+    kept = read_motions(whole / "executed.parquet")
+    assert len(kept) == m["executed_clips"] and all(c.fps == 50 and c.captions[0].text for c in kept)
+    assert json.loads((whole / "generator.json").read_text())["finetuned_from"] == str(gen)
+    a, b = TextToMotion(whole).model.state_dict(), TextToMotion(gen).model.state_dict()
+    assert set(a) == set(b) and any(not torch.equal(a[k], b[k]) for k in a)  # trained
+    # killed after its 4th optimizer step (round 1, after the checkpoint of round 1's collection): resumes there
+    calls, step = [0], G.train_step
+
+    def dying(*args, **kw):
+        calls[0] += 1
+        if calls[0] == 5:
+            raise KeyboardInterrupt
+        return step(*args, **kw)
+
+    killed = tmp_path / "gen_ft_killed"
+    monkeypatch.setattr(G, "train_step", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run(killed)
+    assert not (killed / "generator.pt").exists() and (killed / "ckpt.pt").is_file()
+    monkeypatch.setattr(G, "train_step", step)
+    assert run(killed) == 0
+    assert json.loads((tmp_path / "gen_ft_killed.json").read_text()) == m
+    c = TextToMotion(killed).model.state_dict()
+    assert all(torch.equal(a[k], c[k]) for k in a)
+    assert (killed / "executed.parquet").read_bytes() == (whole / "executed.parquet").read_bytes()
+    return whole
 
 
 GEN_DDP = """
@@ -394,3 +456,32 @@ def test_generator_two_gloo_ranks_agree_and_only_rank0_writes(run_dir, tmp_path)
     assert all(torch.equal(v, r0["model"][k]) for k, v in single.items())  # rank 0 wrote it
     assert sorted(p.name for p in (tmp_path / "gen").iterdir()) == ["ckpt.pt", "feature_stats.json",
                                                                     "generator.json", "generator.pt"]
+
+
+def test_generator_data_mixes_in_executed_clips(run_dir):
+    """MotionTextData's ``extra`` clips (finetune_gen's executed motions) are drawn with probability
+    ``extra_share``; the split's clips keep their ASFO proportions; captions are side-canonicalized like the
+    split's; a clip of the wrong shape is named."""
+    from phygile.core.text_encoder import cached_encoder
+    from phygile.gen.data import MotionTextData
+
+    d, enc = run_dir, cached_encoder(None)
+    stats = FeatureStats.load(d / "stats.json")
+    x, _ = load_split(d / "features", "train")
+    args = (d / "features", "train", d / "motions.parquet", stats, enc, d / "asfo.parquet", d / "difficulty.parquet",
+            16, True, True)
+    base = MotionTextData(*args)
+    extra = [(x[:40], "a person raises the right knee"), (x[40:100], "a person walks forward")]
+    mixed = MotionTextData(*args, extra=extra, extra_share=0.4)
+    n = len(base)
+    assert len(mixed) == n + 2 and np.allclose(mixed.prob[:n] / 0.6, base.prob) and np.allclose(mixed.prob[n:], 0.2)
+    picks = mixed.sample_batch(np.random.default_rng(0), 3000, 30)["clip"].numpy()
+    assert abs(np.mean(picks >= n) - 0.4) < 0.03
+    knee = mixed.clips[n]
+    (tid, flip), = knee.captions
+    assert mixed.text.texts[tid] == "a person raises the left knee" and flip  # trained as its left mirror
+    assert np.array_equal(mixed.window(mixed.clips[n + 1], 0, 60, False), x[40:100])
+    with pytest.raises(ValueError, match="extra clip 1"):
+        MotionTextData(*args, extra=[extra[0], (x[:40, :10], "bad")], extra_share=0.4)
+    with pytest.raises(ValueError, match="extra_share"):
+        MotionTextData(*args, extra=extra, extra_share=0.0)

@@ -119,7 +119,7 @@ def test_check_params_covers_every_section(capsys):
 
     for f in ("params.yaml", "params.paper.yaml"):
         assert main(["check-params", str(ROOT / f)]) == 0
-    assert "18 sections OK" in capsys.readouterr().out
+    assert "19 sections OK" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(("edit", "message"), [

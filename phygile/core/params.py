@@ -27,6 +27,7 @@ T = TypeVar("T")
 KNOWN_SECTIONS = (
     "robot", "synthesize", "retarget", "ingest", "features", "label", "tags", "train_diffusion", "evaluator",
     "eval_generation", "gmt", "domain_rand", "train_gmt", "eval_tracking", "previews", "perform", "finetune_gmt",
+    "finetune_gen",
     "evaluate",
 )
 

@@ -11,7 +11,9 @@ randomization):
   and tracked once from its first frame;
 * **Ours** — the receding-horizon generate–simulate–select loop (:func:`~phygile.finetune.horizon.perform`)
   with the trained tracker (generator frozen);
-* **Ours [Fine-tuned]** — the same loop with the fine-tuned tracker.
+* **Ours [Fine-tuned]** — the same loop with the fine-tuned tracker;
+* with a fine-tuned generator (stage ``finetune_gen``, :mod:`phygile.finetune.generator`): its one-shot motion
+  (**w/o prefix guidance**) and the loop (**Ours [Fine-tuned + generator]**), both with the fine-tuned tracker.
 
 A motion counts as **executed** when it was tracked to its requested end without a failure termination
 (the paper's: pelvis z, anchor gravity, end-effector z) and with mean MPJPE ≤ ``perform.tolerance_m``; for
@@ -22,7 +24,8 @@ executed seconds (mean), MPJPE (m, mean over what was executed), candidates simu
 Diversity and the physical metrics (penetration, floating, skating from FK) on the same test pairs, one seed:
 GT (the test windows), Ours (one-shot generation, the motion ``phygile generate --raw`` gives), and Ours
 [Fine-tuned] — the motion the fine-tuned tracker *executed* in the loop, resampled to the generator's rate
-(for a prompt that failed, what was executed before the failure).
+(for a prompt that failed, what was executed before the failure); with a fine-tuned generator also its one-shot
+motion and what the loop with it executed.
 """
 
 from __future__ import annotations
@@ -145,16 +148,19 @@ def _gen_row(robot: G1, ev: Evaluator, reps: list[np.ndarray], qpos: list[np.nda
 
 def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig, robot: G1, evaluator: Path,
              generator: Path, trackers: dict[str, Path], features_dir: Path, motions: Path, difficulty: Path,
-             progress_bar: bool = True) -> tuple[dict[str, Any], dict[str, list[Performance]]]:
+             progress_bar: bool = True, finetuned_generator: Path | None = None
+             ) -> tuple[dict[str, Any], dict[str, list[Performance]]]:
     """The execution and generation tables (see the module docstring); ``trackers``: ``trained`` and
-    ``finetuned`` policy files. Returns (result, the loop's performances per tracker, for rollouts)."""
+    ``finetuned`` policy files. Returns (result, the loop's performances per tracker — and ``finetuned_generator``
+    for the loop with the fine-tuned generator —, for rollouts)."""
     torch.set_num_threads(cfg.threads)
     pairs, gt_clips = test_pairs(cfg, features_dir, motions, difficulty)
     gen = TextToMotion(generator)
     tol = perform_cfg.tolerance_m
     trk = {name: Tracker(robot, path, gmt_cfg, nthread=perform_cfg.nthread) for name, path in trackers.items()}
     texts, secs = [p.text for p in pairs], [p.seconds for p in pairs]
-    bar = progress(desc="evaluate", total=2 + 2 * len(trk), unit="part", disable=not progress_bar)
+    bar = progress(desc="evaluate", total=2 + 2 * len(trk) + 2 * (finetuned_generator is not None), unit="part",
+                   disable=not progress_bar)
     feats, shots = one_shot(gen, robot, pairs, perform_cfg, cfg.seed)
     bar.update(1)
     execution: dict[str, dict[str, Any]] = {}
@@ -175,6 +181,19 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
                                        [p.generated_executed_s for p in res], [p.mpjpe for p in res],
                                        [float(p.tries) for p in res])
         bar.update(1)
+    ft = "finetuned" if "finetuned" in performances else next(iter(performances))
+    if finetuned_generator is not None:
+        gen_ft = TextToMotion(finetuned_generator)
+        feats_gft, shots_gft = one_shot(gen_ft, robot, pairs, perform_cfg, cfg.seed)
+        runs = trk[ft].execute(shots_gft)
+        execution["no_prefix_gft"] = execution_row(pairs, [_executed(r, tol) for r in runs],
+                                                   [r.steps / r.fps for r in runs], [r.mpjpe for r in runs])
+        bar.update(1)
+        res = perform(gen_ft, trk[ft], texts, secs, perform_cfg)
+        performances["finetuned_generator"] = res
+        execution["ours_gft"] = execution_row(pairs, [p.success for p in res], [p.generated_executed_s for p in res],
+                                              [p.mpjpe for p in res], [float(p.tries) for p in res])
+        bar.update(1)
     # generation table on the same pairs
     ev = Evaluator.load(evaluator)
     fps = gen.fps
@@ -185,15 +204,21 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     ours_reps = [representation_from_features(robot, f, fps, clamp=True) for f in feats]
     generation["ours"] = _gen_row(robot, ev, ours_reps, [np.asarray(r, np.float64) for r in ours_reps], texts, ref,
                                   fps, cfg)
-    ft = "finetuned" if "finetuned" in performances else next(iter(performances))
-    executed30 = [resample(_after_start(p), fps) for p in performances[ft]]
-    generation["ours_ft"] = _gen_row(robot, ev, [representation_from_clip(c) for c in executed30],
-                                     [c.qpos for c in executed30], texts, ref, fps, cfg)
+    for row, runs in (("ours_ft", performances[ft]), ("ours_gft_executed", performances.get("finetuned_generator"))):
+        if runs is not None:
+            executed30 = [resample(_after_start(p), fps) for p in runs]
+            generation[row] = _gen_row(robot, ev, [representation_from_clip(c) for c in executed30],
+                                       [c.qpos for c in executed30], texts, ref, fps, cfg)
+    if finetuned_generator is not None:
+        reps = [representation_from_features(robot, f, fps, clamp=True) for f in feats_gft]
+        generation["ours_gft"] = _gen_row(robot, ev, reps, [np.asarray(r, np.float64) for r in reps], texts, ref,
+                                          fps, cfg)
     bar.update(1)
     bar.close()
     result = {"protocol": {"pairs": len(pairs), "seconds_cap": cfg.seconds, "tolerance_m": tol,
                            "perform": perform_cfg.__dict__, "trackers": {k: str(v) for k, v in trackers.items()},
-                           "generator": str(generator), "fps": fps},
+                           "generator": str(generator), "fps": fps,
+                           **({"finetuned_generator": str(finetuned_generator)} if finetuned_generator else {})},
               "execution": execution, "generation": generation,
               "pairs": [{**p.__dict__, **{f"{n}_success": performances[n][i].success for n in performances}}
                         for i, p in enumerate(pairs)]}
@@ -211,12 +236,16 @@ def _after_start(p: Performance) -> MotionClip:
 EXEC_LABELS = {"gt/trained": "GT clips (trained GMT)", "gt/finetuned": "GT clips (fine-tuned GMT)",
                "no_prefix/trained": "Ours w/o prefix guidance (trained GMT)",
                "no_prefix/finetuned": "Ours w/o prefix guidance (fine-tuned GMT)",
-               "ours": "Ours (trained GMT)", "ours_ft": "Ours [Fine-tuned] (fine-tuned GMT)"}
+               "ours": "Ours (trained GMT)", "ours_ft": "Ours [Fine-tuned] (fine-tuned GMT)",
+               "no_prefix_gft": "Fine-tuned generator w/o prefix guidance (fine-tuned GMT)",
+               "ours_gft": "Ours [Fine-tuned + generator] (fine-tuned GMT)"}
 GEN_COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
                ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
                ("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
                ("skating_ratio", "Skating ↓"))
-GEN_LABELS = {"gt": "GT (test windows)", "ours": "Ours", "ours_ft": "Ours [Fine-tuned] (executed)"}
+GEN_LABELS = {"gt": "GT (test windows)", "ours": "Ours", "ours_ft": "Ours [Fine-tuned] (executed)",
+              "ours_gft": "Fine-tuned generator (one-shot)",
+              "ours_gft_executed": "Ours [Fine-tuned + generator] (executed)"}
 
 
 def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> str:
@@ -253,7 +282,10 @@ def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> s
             lines.append(f"| {label} | " + " | ".join(f"{row[k]:.3f}" for k, _ in GEN_COLUMNS) + " |")
     lines += ["", "Ours: one-shot generation, raw features inverse (no floor alignment). Ours [Fine-tuned]: the motion "
               "the fine-tuned tracker executed in the generate–simulate–select loop (after the standing start; for a "
-              "prompt that failed, what was executed before the failure). One generation seed.", ""]
+              "prompt that failed, what was executed before the failure). Fine-tuned generator: the generator after "
+              "`finetune_gen` (fine-tuned on the motions the fine-tuned tracker executed; an extension of the paper), "
+              "one-shot and raw like Ours; Ours [Fine-tuned + generator]: the loop with it and the fine-tuned tracker. "
+              "One generation seed.", ""]
     if tracking_md:
         lines += ["## Tracking (test clips, eval_tracking protocol)", "", tracking_md.strip(), ""]
     return "\n".join(lines) + "\n"

@@ -9,10 +9,15 @@ Levels excluded by the ``label`` stage (11–12 by default) are left out. With `
 caption is then put in its canonical side form (:mod:`phygile.gen.sides`: a right-only caption and its
 motion are both mirrored to the left). Caption token embeddings of the frozen encoder are computed once
 for every distinct (mirrored, canonical) caption.
+
+``extra`` clips (raw 262-D features with one caption each, e.g. the executed motions of generator fine-tuning,
+:mod:`phygile.finetune.generator`) join the split's clips without ASFO weight or mirroring; ``extra_share`` is
+their total draw probability, uniform over them (the split's clips keep their ASFO proportions in the rest).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,7 +102,11 @@ class MotionTextData:
 
     def __init__(self, features_dir: Path, split: str, motions: Path, stats: FeatureStats, encoder: TextEncoder,
                  asfo: Path | None = None, difficulty: Path | None = None, min_frames: int = 16,
-                 mirror: bool = True, side_canonical: bool = False) -> None:
+                 mirror: bool = True, side_canonical: bool = False,
+                 extra: Sequence[tuple[np.ndarray, str]] = (), extra_share: float = 0.0) -> None:
+        if not 0.0 <= extra_share < 1.0 or (extra_share > 0) != bool(extra):
+            raise ValueError(f"extra_share {extra_share} with {len(extra)} extra clips: want 0 with none, "
+                             "0 < share < 1 with some")
         self.frames, index = load_split(features_dir, split)
         self.stats = stats
         caps = dict(read_captions_only(motions))
@@ -117,12 +126,25 @@ class MotionTextData:
             rows.append((r.clip_id, int(r.offset), int(r.num_frames), cs, mcs, w, p))
         if not rows:
             raise ValueError(f"{features_dir}/{split}: no usable clip (captions, length ≥ {min_frames}, not excluded)")
+        n_split, offset, added = len(rows), len(self.frames), []
+        for k, (x, text) in enumerate(extra):
+            if x.ndim != 2 or x.shape[1] != self.frames.shape[1] or len(x) < min_frames:
+                raise ValueError(f"extra clip {k} ({text!r}): shape {x.shape}; want (≥ {min_frames}, "
+                                 f"{self.frames.shape[1]})")
+            cs, _ = caption_pools([text], False, side_canonical)
+            texts.setdefault(cs[0][0], None)
+            rows.append((f"extra/{k}", offset, len(x), cs, [], 1.0, 0.0))
+            offset += len(x)
+            added.append(np.asarray(x, self.frames.dtype))
+        if added:
+            self.frames = np.concatenate([self.frames, *added])
         self.text = TextTable(encoder, list(texts))
         ix = self.text.index
         self.clips = [ClipEntry(c, o, n, [(ix[t], f) for t, f in cs], [(ix[t], f) for t, f in mcs], w, p)
                       for c, o, n, cs, mcs, w, p in rows]
-        w = np.array([c.weight for c in self.clips])
-        self.prob = w / w.sum()
+        w = np.array([c.weight for c in self.clips[:n_split]])
+        self.prob = np.concatenate([(1.0 - extra_share) * w / w.sum(),
+                                    np.full(len(added), extra_share / max(len(added), 1))])
 
     def __len__(self) -> int:
         return len(self.clips)

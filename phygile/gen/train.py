@@ -88,8 +88,33 @@ def _lr(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
 
 
+def validation_batch(features: Path, motions: Path, stats: FeatureStats, encoder: Any, difficulty: Path | None,
+                     tcfg: TrainConfig) -> dict[str, torch.Tensor] | None:
+    """A fixed batch of the val split (seeded draw; None without a usable val clip)."""
+    try:
+        val = MotionTextData(features, "val", motions, stats, encoder, None, difficulty, tcfg.min_frames,
+                             mirror=False, side_canonical=tcfg.side_canonical)
+    except ValueError:
+        return None
+    return val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
+
+
+def train_step(model: Generator, opt: torch.optim.Optimizer, params: list[torch.nn.Parameter],
+               batch: dict[str, torch.Tensor], lr: float, grad_clip: float) -> dict[str, float]:
+    """One optimizer step on the denoising loss of ``batch`` (gradients averaged over torchrun ranks, clipped)."""
+    for group in opt.param_groups:
+        group["lr"] = lr
+    loss, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"])
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    average_gradients(params)  # under torchrun: the mean gradient of all ranks' batches (no-op otherwise)
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    opt.step()
+    return logs
+
+
 @torch.no_grad()
-def _val_loss(model: Generator, batch: dict[str, torch.Tensor], seed: int) -> float:
+def validation_loss(model: Generator, batch: dict[str, torch.Tensor], seed: int) -> float:
     """x0 MSE on a fixed validation batch, with timesteps/noise from a freshly seeded generator."""
     model.eval()
     g = torch.Generator().manual_seed(seed)
@@ -112,12 +137,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         raise ValueError(f"text encoder hidden size {encoder.dim} != train_diffusion.model.enc_dim {gcfg.enc_dim}")
     data = MotionTextData(paths.features, "train", paths.motions, stats, encoder, paths.asfo, paths.difficulty,
                           tcfg.min_frames, tcfg.mirror, tcfg.side_canonical)
-    try:
-        val = MotionTextData(paths.features, "val", paths.motions, stats, encoder, None, paths.difficulty,
-                             tcfg.min_frames, mirror=False, side_canonical=tcfg.side_canonical)
-        val_batch = val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
-    except ValueError:
-        val_batch = None
+    val_batch = validation_batch(paths.features, paths.motions, stats, encoder, paths.difficulty, tcfg)
     model = Generator(gcfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     params = list(model.parameters())
@@ -145,7 +165,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if ranks.distributed:
         broadcast_parameters(model)  # identical starting weights on every rank
         torch.manual_seed(tcfg.seed + ranks.rank + start)  # each rank its own timesteps and noise
-    live = _live(paths.live, resume=start > 0) if ranks.is_main else None
+    live = live_logger(paths.live, resume=start > 0) if ranks.is_main else None
     model.train()
     history: list[dict[str, float]] = []
     val_loss = math.nan
@@ -157,19 +177,12 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
         if device != "cpu":
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-        for group in opt.param_groups:
-            group["lr"] = _lr(step, tcfg)
-        loss, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        average_gradients(params)  # under torchrun: the mean gradient of all ranks' batches (no-op otherwise)
-        torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-        opt.step()
+        logs = train_step(model, opt, params, batch, _lr(step, tcfg), tcfg.grad_clip)
         done = step + 1
         if not ranks.is_main:
             continue
         if val_batch is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
-            val_loss = _val_loss(model, val_batch, tcfg.seed)
+            val_loss = validation_loss(model, val_batch, tcfg.seed)
         if done % tcfg.log_every == 0 or done == tcfg.steps:
             row = {**logs, "val_x0_mse": val_loss, "lr": _lr(step, tcfg)}
             history.append({"step": done, **row})
@@ -184,7 +197,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
                                         "torch_rng": torch.get_rng_state(), "logs": dict(logs)})
     if val_batch is not None and ranks.is_main:
-        val_loss = _val_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
+        val_loss = validation_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     if live is not None:
         # nothing ran in this call: leave the final figures in the live folder unless it already has them
         if start >= tcfg.steps and live.summary.get("step") != tcfg.steps:
@@ -202,7 +215,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
             "moe_enabled": gcfg.moe_enabled}
 
 
-def _live(path: Path | None, resume: bool) -> Any:
+def live_logger(path: Path | None, resume: bool) -> Any:
     if path is None:
         return None
     from dvclive import Live
@@ -210,7 +223,8 @@ def _live(path: Path | None, resume: bool) -> Any:
     return Live(dir=str(path), resume=resume, save_dvc_exp=False, dvcyaml=None)
 
 
-def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path, fps: float) -> None:
+def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConfig, stats: Path, fps: float,
+                   extra: dict[str, Any] | None = None) -> None:
     with atomic_path(out / "generator.pt") as tmp:
         state = model.state_dict()
         if any(v.device.type != "cpu" for v in state.values()):  # device-free: loads anywhere
@@ -221,7 +235,7 @@ def save_generator(out: Path, model: Generator, gcfg: GenConfig, tcfg: TrainConf
     with atomic_path(out / "feature_stats.json") as tmp:
         shutil.copyfile(stats, tmp)
     write_json(out / "generator.json",
-               {"model": asdict(gcfg), "train": asdict(tcfg), "fps": fps, "format": "phygile-gen/1"})
+               {"model": asdict(gcfg), "train": asdict(tcfg), "fps": fps, "format": "phygile-gen/1", **(extra or {})})
 
 
 def load_generator(model_dir: str | Path) -> tuple[Generator, FeatureStats, dict[str, Any]]:
