@@ -320,7 +320,7 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path, monke
                      "--report", str(out / "r.md"), "--plots", str(out)) == 0
     res = json.loads((out / "r.json").read_text())
     assert set(res["execution"]) == {"gt/trained", "gt/finetuned", "no_prefix/trained", "no_prefix/finetuned",
-                                     "ours", "ours_ft", "no_prefix_gft", "ours_gft"}
+                                     "ours", "ours_ft", "no_prefix_gft/finetuned", "ours_gft"}
     assert res["protocol"]["pairs"] == 3
     assert set(res["generation"]) == {"gt", "ours", "ours_ft", "ours_gft", "ours_gft_executed"}
     assert "| Ours [Fine-tuned + generator] (fine-tuned GMT) |" in (out / "r.md").read_text()
@@ -381,26 +381,29 @@ def _finetune_generator(run_dir, tmp_path, p, gen, policy, monkeypatch):
     assert json.loads((whole / "generator.json").read_text())["finetuned_from"] == str(gen)
     a, b = TextToMotion(whole).model.state_dict(), TextToMotion(gen).model.state_dict()
     assert set(a) == set(b) and any(not torch.equal(a[k], b[k]) for k in a)  # trained
-    # killed after its 4th optimizer step (round 1, after the checkpoint of round 1's collection): resumes there
+    # killed at its 5th optimizer step (round 1, after the checkpoint of round 1's collection): resumes there;
     calls, step = [0], G.train_step
 
-    def dying(*args, **kw):
+    def dying_at(at, *args, **kw):
         calls[0] += 1
-        if calls[0] == 5:
+        if calls[0] == at:
             raise KeyboardInterrupt
         return step(*args, **kw)
 
-    killed = tmp_path / "gen_ft_killed"
-    monkeypatch.setattr(G, "train_step", dying)
-    with pytest.raises(KeyboardInterrupt):
-        run(killed)
-    assert not (killed / "generator.pt").exists() and (killed / "ckpt.pt").is_file()
-    monkeypatch.setattr(G, "train_step", step)
-    assert run(killed) == 0
-    assert json.loads((tmp_path / "gen_ft_killed.json").read_text()) == m
-    c = TextToMotion(killed).model.state_dict()
-    assert all(torch.equal(a[k], c[k]) for k in a)
-    assert (killed / "executed.parquet").read_bytes() == (whole / "executed.parquet").read_bytes()
+    # and killed after its 3rd step (round 0, after the step-2 checkpoint): resumes mid-round
+    for at, name in ((5, "gen_ft_killed"), (3, "gen_ft_killed_mid")):
+        calls[0] = 0
+        killed = tmp_path / name
+        monkeypatch.setattr(G, "train_step", lambda *a, at=at, **k: dying_at(at, *a, **k))
+        with pytest.raises(KeyboardInterrupt):
+            run(killed)
+        assert not (killed / "generator.pt").exists() and (killed / "ckpt.pt").is_file()
+        monkeypatch.setattr(G, "train_step", step)
+        assert run(killed) == 0
+        assert json.loads((tmp_path / f"{name}.json").read_text()) == m
+        c = TextToMotion(killed).model.state_dict()
+        assert all(torch.equal(a[k], c[k]) for k in a)
+        assert (killed / "executed.parquet").read_bytes() == (whole / "executed.parquet").read_bytes()
     return whole
 
 

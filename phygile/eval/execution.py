@@ -186,7 +186,7 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
         gen_ft = TextToMotion(finetuned_generator)
         feats_gft, shots_gft = one_shot(gen_ft, robot, pairs, perform_cfg, cfg.seed)
         runs = trk[ft].execute(shots_gft)
-        execution["no_prefix_gft"] = execution_row(pairs, [_executed(r, tol) for r in runs],
+        execution["no_prefix_gft/finetuned"] = execution_row(pairs, [_executed(r, tol) for r in runs],
                                                    [r.steps / r.fps for r in runs], [r.mpjpe for r in runs])
         bar.update(1)
         res = perform(gen_ft, trk[ft], texts, secs, perform_cfg)
@@ -237,7 +237,7 @@ EXEC_LABELS = {"gt/trained": "GT clips (trained GMT)", "gt/finetuned": "GT clips
                "no_prefix/trained": "Ours w/o prefix guidance (trained GMT)",
                "no_prefix/finetuned": "Ours w/o prefix guidance (fine-tuned GMT)",
                "ours": "Ours (trained GMT)", "ours_ft": "Ours [Fine-tuned] (fine-tuned GMT)",
-               "no_prefix_gft": "Fine-tuned generator w/o prefix guidance (fine-tuned GMT)",
+               "no_prefix_gft/finetuned": "Fine-tuned generator w/o prefix guidance (fine-tuned GMT)",
                "ours_gft": "Ours [Fine-tuned + generator] (fine-tuned GMT)"}
 GEN_COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
                ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),

@@ -7,7 +7,8 @@ executed; this stage is that extension, off the paper's main path (rejection-sam
 RAFT / expert iteration): the generate–simulate–select loop is the filter, the simulator's executed motion is
 the target. ``rounds`` times:
 
-1. **collect**: ``prompts`` training captions (a fresh seeded draw each round) go through
+1. **collect**: ``prompts`` training captions (a fresh seeded draw each round; captions of clips the ``label``
+   stage excluded are left out, as ``train_diffusion`` leaves those clips out) go through
    :func:`phygile.finetune.horizon.perform` with the *current* generator and the fine-tuned tracker (frozen);
    kept: the prompts executed to the end (``keep: executed``), or also what was executed before a failure when
    it holds ≥ ``min_generated_s`` of generated motion (``keep: partial``). A kept motion is what the simulated
@@ -16,12 +17,14 @@ the target. ``rounds`` times:
 2. **train**: ``steps`` AdamW steps on the generator's own denoising loss (:func:`phygile.gen.train.train_step`)
    over batches that draw a window from the kept motions of every round so far with probability
    ``executed_share`` and from the original train split (ASFO-weighted, mirrored, as in ``train_diffusion``)
-   otherwise — the replay that keeps the text alignment of the captions never executed.
+   otherwise — the replay that keeps the text alignment of the captions never executed. The optimizer's moments
+   carry over from round to round; the linear warm-up restarts with each round's new data.
 
 Checkpoints (``ckpt.pt``, atomic, overwritten): after each round's collection and every ``ckpt_every`` steps;
 model, optimizer, random states and the kept motions; a killed run resumes where it stopped when its
-signature (every setting and the bytes of every input) is unchanged. A round that keeps nothing trains
-nothing (its record says so). Outputs: the generator in ``train_diffusion``'s format (``generator.json``
+signature (every setting and the bytes of every input) is unchanged. While no round has kept a motion
+nothing is trained (the round's record says ``trained_steps: 0``, and a warning is logged); a round that keeps
+nothing after earlier ones did trains on theirs. Outputs: the generator in ``train_diffusion``'s format (``generator.json``
 records ``finetuned_from``), ``executed.parquet`` (the kept motions, 50 Hz, world frame, captioned; the
 motion-record format), dvclive curves and per-round metrics (executed share, kept clips, losses, the val
 split's x0 MSE before and after: the forgetting check).
@@ -55,7 +58,7 @@ from phygile.features.extract import FeatureConfig, extract_features
 from phygile.finetune.execute import Tracker
 from phygile.finetune.horizon import Performance, PerformConfig, perform
 from phygile.finetune.tracker import train_captions
-from phygile.gen.data import MotionTextData
+from phygile.gen.data import MotionTextData, excluded_clips
 from phygile.gen.inference import TextToMotion
 from phygile.gen.train import TrainConfig, live_logger, save_generator, train_step, validation_batch, validation_loss
 from phygile.gmt.config import GMTConfig
@@ -116,6 +119,11 @@ def kept_motion(p: Performance, cfg: FinetuneGenConfig) -> MotionClip | None:
     return None
 
 
+def _finite(v: float | None) -> float | None:
+    """A loss for the metrics JSON (strict: no NaN / inf), None when there is none."""
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
 def _lr(step: int, cfg: FinetuneGenConfig) -> float:
     return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
 
@@ -133,13 +141,13 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
     if abs(feature_cfg.fps - gen.fps) > 1e-9:
         raise ValueError(f"params features.fps {feature_cfg.fps} != the generator's {gen.fps} ({generator_dir})")
     tracker = Tracker(robot, policy, gmt_cfg, nthread=perform_cfg.nthread)
-    captions = train_captions(motions, features_dir)
+    captions = train_captions(motions, features_dir, excluded_clips(Path(difficulty)))
     if not captions:
         raise ValueError(f"{motions}: no captioned train clips to roll out")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=tcfg.weight_decay)
     params = list(model.parameters())
     data_files = [*sorted(Path(features_dir).glob("*.parquet")), motions, difficulty, asfo]
-    skip_cfg = {k: v for k, v in asdict(cfg).items() if k not in ("ckpt_every", "log_every", "threads")}
+    skip_cfg = {k: v for k, v in asdict(cfg).items() if k not in ("ckpt_every", "log_every")}
     sig = config_signature(skip_cfg, {k: v for k, v in asdict(perform_cfg).items() if k != "nthread"},
                            asdict(feature_cfg), asdict(gmt_cfg),
                            {"generator": content_digest(*(f for f in sorted(generator_dir.glob("*"))
@@ -198,9 +206,9 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
                                 "kept_clips": n_new, "kept_s": float(sum(len(f) for f in kept.features[n_before:])
                                                                      / gen.fps),
                                 "trained_steps": cfg.steps if kept.texts else 0})
-                if not kept.texts:
-                    log.warning("finetune_gen: round %d kept no executed motion (%d prompts); nothing to train on", r,
-                                len(res))
+                if not n_new:
+                    log.warning("finetune_gen: round %d kept no executed motion of %d prompts%s", r, len(res),
+                                "" if kept.texts else "; nothing to train on yet")
                 collected, step = r + 1, 0 if kept.texts else cfg.steps
                 save(collected, step)
                 bar.update(1 if kept.texts else cfg.steps + 1)
@@ -222,7 +230,7 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
                         live.log_metric(f"finetune_gen/{k}", v)
                 if step % cfg.ckpt_every == 0 or step == cfg.steps:
                     if step == cfg.steps:
-                        history[-1]["final_loss"] = logs.get("loss")
+                        history[-1]["final_loss"] = _finite(logs.get("loss"))
                     save(collected, step)
                 bar.update(1)
                 bar.set_postfix(loss=f"{logs.get('loss', math.nan):.4f}", kept=len(kept.texts), refresh=False)
@@ -239,8 +247,7 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
                   [MotionClip(f"r{r}_{k}", tracker.gmt_cfg.motion.fps, q[:, :3], q[:, 3:7], q[:, 7:],
                               "phygile finetune_gen", [Caption(t)])
                    for k, (q, t, r) in enumerate(zip(kept.qpos, kept.texts, kept.rounds, strict=True))])
-    nan = lambda v: None if v is None or math.isnan(v) else float(v)  # noqa: E731
     return {"rounds": history, "executed_clips": len(kept.texts), "captions": len(captions),
-            "val_x0_mse_before": nan(val_before), "val_x0_mse_after": nan(val_after),
+            "val_x0_mse_before": _finite(val_before), "val_x0_mse_after": _finite(val_after),
             "resumed": resumed, "run_time_s": time.perf_counter() - t0}
 

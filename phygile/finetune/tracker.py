@@ -93,10 +93,11 @@ class FinetuneGMTConfig:
         return cfg
 
 
-def train_captions(motions: str | Path, features_dir: str | Path) -> list[str]:
-    """Whole-clip captions of the train split's clips (sorted, unique)."""
+def train_captions(motions: str | Path, features_dir: str | Path, exclude: set[str] | frozenset[str] = frozenset()
+                   ) -> list[str]:
+    """Whole-clip captions of the train split's clips (sorted, unique), the clips in ``exclude`` left out."""
     _, index = load_split(features_dir, "train")
-    ids = set(index["clip_id"])
+    ids = set(index["clip_id"]) - set(exclude)
     return sorted({c.text for cid, caps in read_captions_only(motions) if cid in ids for c in caps
                    if c.whole_clip and c.text.strip()})
 

@@ -76,7 +76,8 @@ def _asfo_table(path: Path | None) -> dict[str, tuple[float, float]]:
     return {c: (float(r), float(p)) for c, r, p in zip(t["clip_id"], t["r"], t["p_mir"], strict=True)}
 
 
-def _excluded(path: Path | None) -> set[str]:
+def excluded_clips(path: Path | None) -> set[str]:
+    """Clip ids the ``label`` stage marked ``excluded`` (none without a difficulty table)."""
     if path is None or not Path(path).exists():
         return set()
     t = pq.read_table(path, columns=["clip_id", "excluded"]).to_pydict()
@@ -111,7 +112,7 @@ class MotionTextData:
         self.stats = stats
         caps = dict(read_captions_only(motions))
         weights = _asfo_table(asfo)
-        excluded = _excluded(difficulty)
+        excluded = excluded_clips(difficulty)
         texts: dict[str, None] = {}
         rows = []
         for r in index.itertuples():
