@@ -135,6 +135,18 @@ def execution_row(pairs: list[Pair], executed: list[bool], seconds: list[float],
             "per_level": {lv: agg([i for i, p in enumerate(pairs) if p.level == lv]) for lv in levels}}
 
 
+def _runs_row(pairs: list[Pair], runs: list[Execution], tol: float) -> dict[str, Any]:
+    """The execution-table row of references tracked once (GT clips, one-shot motion)."""
+    return execution_row(pairs, [_executed(r, tol) for r in runs], [r.steps / r.fps for r in runs],
+                         [r.mpjpe for r in runs])
+
+
+def _loop_row(pairs: list[Pair], res: list[Performance]) -> dict[str, Any]:
+    """The execution-table row of the generate–simulate–select loop."""
+    return execution_row(pairs, [p.success for p in res], [p.generated_executed_s for p in res],
+                         [p.mpjpe for p in res], [float(p.tries) for p in res])
+
+
 def _gen_row(robot: G1, ev: Evaluator, reps: list[np.ndarray], qpos: list[np.ndarray], texts: list[str],
              ref: np.ndarray, fps: float, cfg: EvaluateConfig) -> dict[str, float]:
     rng = np.random.default_rng([cfg.seed, 1])
@@ -166,33 +178,21 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     execution: dict[str, dict[str, Any]] = {}
     performances: dict[str, list[Performance]] = {}
     for name, tr in trk.items():
-        gt_runs = tr.execute(gt_clips)
-        execution[f"gt/{name}"] = execution_row(pairs, [_executed(r, tol) for r in gt_runs],
-                                                [r.steps / r.fps for r in gt_runs], [r.mpjpe for r in gt_runs])
-        shot_runs = tr.execute(shots)
-        execution[f"no_prefix/{name}"] = execution_row(pairs, [_executed(r, tol) for r in shot_runs],
-                                                       [r.steps / r.fps for r in shot_runs],
-                                                       [r.mpjpe for r in shot_runs])
+        execution[f"gt/{name}"] = _runs_row(pairs, tr.execute(gt_clips), tol)
+        execution[f"no_prefix/{name}"] = _runs_row(pairs, tr.execute(shots), tol)
         bar.update(1)
-        res = perform(gen, tr, texts, secs, perform_cfg)
-        performances[name] = res
-        row = "ours" if name == "trained" else "ours_ft"
-        execution[row] = execution_row(pairs, [p.success for p in res],
-                                       [p.generated_executed_s for p in res], [p.mpjpe for p in res],
-                                       [float(p.tries) for p in res])
+        performances[name] = perform(gen, tr, texts, secs, perform_cfg)
+        execution["ours" if name == "trained" else "ours_ft"] = _loop_row(pairs, performances[name])
         bar.update(1)
     ft = "finetuned" if "finetuned" in performances else next(iter(performances))
+    one_shots = {"ours": feats}
     if finetuned_generator is not None:
         gen_ft = TextToMotion(finetuned_generator)
-        feats_gft, shots_gft = one_shot(gen_ft, robot, pairs, perform_cfg, cfg.seed)
-        runs = trk[ft].execute(shots_gft)
-        execution["no_prefix_gft/finetuned"] = execution_row(pairs, [_executed(r, tol) for r in runs],
-                                                   [r.steps / r.fps for r in runs], [r.mpjpe for r in runs])
+        one_shots["ours_gft"], shots_gft = one_shot(gen_ft, robot, pairs, perform_cfg, cfg.seed)
+        execution["no_prefix_gft/finetuned"] = _runs_row(pairs, trk[ft].execute(shots_gft), tol)
         bar.update(1)
-        res = perform(gen_ft, trk[ft], texts, secs, perform_cfg)
-        performances["finetuned_generator"] = res
-        execution["ours_gft"] = execution_row(pairs, [p.success for p in res], [p.generated_executed_s for p in res],
-                                              [p.mpjpe for p in res], [float(p.tries) for p in res])
+        performances["finetuned_generator"] = perform(gen_ft, trk[ft], texts, secs, perform_cfg)
+        execution["ours_gft"] = _loop_row(pairs, performances["finetuned_generator"])
         bar.update(1)
     # generation table on the same pairs
     ev = Evaluator.load(evaluator)
@@ -201,18 +201,14 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     gt_reps = [representation_from_clip(c) for c in gt30]
     ref = ev.embed_motion(gt_reps)
     generation = {"gt": _gen_row(robot, ev, gt_reps, [c.qpos for c in gt30], texts, ref, fps, cfg)}
-    ours_reps = [representation_from_features(robot, f, fps, clamp=True) for f in feats]
-    generation["ours"] = _gen_row(robot, ev, ours_reps, [np.asarray(r, np.float64) for r in ours_reps], texts, ref,
-                                  fps, cfg)
+    for row, fs in one_shots.items():  # one-shot, raw features inverse
+        reps = [representation_from_features(robot, f, fps, clamp=True) for f in fs]
+        generation[row] = _gen_row(robot, ev, reps, [np.asarray(r, np.float64) for r in reps], texts, ref, fps, cfg)
     for row, runs in (("ours_ft", performances[ft]), ("ours_gft_executed", performances.get("finetuned_generator"))):
-        if runs is not None:
+        if runs is not None:  # what the loop executed, after the standing start
             executed30 = [resample(_after_start(p), fps) for p in runs]
             generation[row] = _gen_row(robot, ev, [representation_from_clip(c) for c in executed30],
                                        [c.qpos for c in executed30], texts, ref, fps, cfg)
-    if finetuned_generator is not None:
-        reps = [representation_from_features(robot, f, fps, clamp=True) for f in feats_gft]
-        generation["ours_gft"] = _gen_row(robot, ev, reps, [np.asarray(r, np.float64) for r in reps], texts, ref,
-                                          fps, cfg)
     bar.update(1)
     bar.close()
     result = {"protocol": {"pairs": len(pairs), "seconds_cap": cfg.seconds, "tolerance_m": tol,
