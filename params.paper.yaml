@@ -250,7 +250,7 @@ gmt:                      # the tracking MDP (paper, GMT appendix); same values 
     joint_limit_tolerance: 0.02   # rad past the hard limit before a joint counts (MuJoCo's soft limits; docs/tracker.md)
     undesired_contacts_w: -0.1
     contact_threshold: 1.0
-    scale_by_dt: false
+    scale_by_dt: true     # x the 0.02 s control step (mjlab): returns in the range PPO's value clip (0.2) is made for (docs/tracker.md)
   terminations:
     root_z_threshold: 0.3
     anchor_gravity_threshold: 0.8

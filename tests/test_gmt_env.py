@@ -126,6 +126,21 @@ def test_motion_end_is_a_time_out(robot, lib, cfg):
     assert extras["time_outs"].all() and dones.all() and not extras["terminated"].any()
 
 
+def test_rewards_scaled_by_the_control_step(robot, lib, cfg):
+    """``gmt.rewards.scale_by_dt`` (the CPU default): the same rollout earns dt × the unscaled reward, so returns stay
+    inside PPO's absolute value-clip range; a ``dt`` that is not the env's control step is refused."""
+    scaled_cfg = replace(cfg, rewards=replace(cfg.rewards, scale_by_dt=True))
+    plain, scaled = _env(robot, lib, cfg), _env(robot, lib, scaled_cfg)
+    assert scaled.dt == pytest.approx(0.02)
+    for _ in range(3):
+        a = torch.full((4, 29), 0.3)
+        _, r_plain, _, _ = plain.step(a)
+        _, r_scaled, _, _ = scaled.step(a)
+        torch.testing.assert_close(r_scaled, r_plain * scaled.dt)
+    with pytest.raises(ValueError, match=r"gmt\.rewards\.dt"):
+        _env(robot, lib, replace(cfg, rewards=replace(cfg.rewards, scale_by_dt=True, dt=0.01)))
+
+
 def test_same_seed_same_rollout(robot, lib, cfg):
     envs = [_env(robot, lib, cfg, seed=3) for _ in range(2)]
     other = _env(robot, lib, cfg, seed=4)

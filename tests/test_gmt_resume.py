@@ -9,6 +9,7 @@ import pytest
 import torch
 from test_gmt_env import TINY, clips, train_files  # noqa: F401 (pytest fixtures)
 
+from phygile.core.io import truncate_curves
 from phygile.core.params import ParamsError
 from phygile.gmt.policy import load_policy
 from phygile.gmt.train import (
@@ -21,7 +22,6 @@ from phygile.gmt.train import (
     scaled_terminations,
     termination_scale,
     train_gmt,
-    truncate_curves,
 )
 from phygile.sim.randomization import DomainRandConfig
 

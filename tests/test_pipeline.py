@@ -125,6 +125,34 @@ def test_finished_run_does_not_repeat_its_curves(run_dir, tmp_path):
     assert tsv.read_text().splitlines()[-1] == first.splitlines()[-1]
 
 
+def test_killed_run_resumes_without_repeating_curve_rows(run_dir, tmp_path):
+    """A run killed after logging steps past its last checkpoint (it logged steps 4 and 5, its checkpoint is
+    step 3) resumes at the checkpoint with one curve row per step, the values of an uninterrupted run."""
+    from phygile.gen.config import GenConfig
+    from phygile.gen.train import Paths, TrainConfig, train_generator
+
+    d = run_dir
+
+    def run(out, steps):
+        paths = Paths(d / "features", d / "motions.parquet", d / "stats.json", d / "asfo.parquet",
+                      d / "difficulty.parquet", out, live=out / "live")
+        tcfg = TrainConfig(steps=steps, batch_size=4, max_frames=30, ckpt_every=3, log_every=1, val_every=3,
+                           warmup=4, threads=1)
+        return train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
+
+    def rows(out):  # (step, value) of the learning-rate curve
+        tsv = out / "live" / "plots" / "metrics" / "train_diffusion" / "lr.tsv"
+        return [tuple(ln.split("\t")) for ln in tsv.read_text().splitlines()[1:]]
+
+    run(tmp_path / "full", 6)
+    run(tmp_path / "killed", 3)
+    tsv = tmp_path / "killed" / "live" / "plots" / "metrics" / "train_diffusion" / "lr.tsv"
+    tsv.write_text(tsv.read_text() + "4\t9.0\n5\t9.0\n")  # logged, then killed before the next checkpoint
+    assert run(tmp_path / "killed", 6)["resumed_from"] == 3
+    assert [r[0] for r in rows(tmp_path / "killed")] == ["1", "2", "3", "4", "5", "6"]
+    assert rows(tmp_path / "killed") == rows(tmp_path / "full")
+
+
 def test_generator_training_resumes_exactly(run_dir, tmp_path):
     import torch
 
@@ -369,7 +397,12 @@ def _finetune_generator(run_dir, tmp_path, p, gen, policy, monkeypatch):
         return run_stage("finetune_gen", "--params", str(cfg_path), "--generator", str(gen), "--policy", str(policy),
                          "--motions", str(run_dir / "motions.parquet"), "--difficulty", str(run_dir / "difficulty.parquet"),
                          "--asfo", str(run_dir / "asfo.parquet"), "--features", str(run_dir / "features"), "--out",
-                         str(out), "--metrics", str(out.parent / f"{out.name}.json"))
+                         str(out), "--metrics", str(out.parent / f"{out.name}.json"), "--live", str(out.parent / f"{out.name}_live"))
+
+    def curves(out):  # {curve: [(step, value), ...]}; a resumed run must not repeat the rows its checkpoint lacks
+        live = out.parent / f"{out.name}_live" / "plots" / "metrics"
+        return {str(f.relative_to(live)): [tuple(ln.split("\t")) for ln in f.read_text().splitlines()[1:]]
+                for f in sorted(live.rglob("*.tsv"))}
 
     whole = tmp_path / "gen_ft_whole"
     assert run(whole) == 0
@@ -401,6 +434,7 @@ def _finetune_generator(run_dir, tmp_path, p, gen, policy, monkeypatch):
         monkeypatch.setattr(G, "train_step", step)
         assert run(killed) == 0
         assert json.loads((tmp_path / f"{name}.json").read_text()) == m
+        assert curves(killed) == curves(whole) and len(curves(whole)["finetune_gen/loss.tsv"]) == 6
         c = TextToMotion(killed).model.state_dict()
         assert all(torch.equal(a[k], c[k]) for k in a)
         assert (killed / "executed.parquet").read_bytes() == (whole / "executed.parquet").read_bytes()

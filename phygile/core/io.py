@@ -84,3 +84,16 @@ def write_csv(path: str | os.PathLike[str], rows: list[dict[str, Any]]) -> None:
         w.writeheader()
         w.writerows(rows)
     write_text(path, buf.getvalue())
+
+
+def truncate_curves(live_dir: str | Path, last_step: int) -> None:
+    """Drop the dvclive curve rows after ``last_step`` (a killed run logged steps its
+    checkpoint lacks; dvclive's ``resume`` would append them a second time)."""
+    for tsv in Path(live_dir, "plots", "metrics").rglob("*.tsv"):
+        lines = tsv.read_text(encoding="utf-8").splitlines(keepends=True)
+        if not lines:
+            continue
+        col = lines[0].rstrip("\n").split("\t").index("step") if "step" in lines[0] else 0
+        keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and int(ln.split("\t")[col]) <= last_step]
+        if len(keep) != len(lines):
+            write_text(tsv, "".join(keep))

@@ -50,6 +50,7 @@ from phygile.core.checkpoint import (
     rng_state,
     save_checkpoint,
 )
+from phygile.core.io import truncate_curves
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.ingest import resample
@@ -60,7 +61,15 @@ from phygile.finetune.horizon import Performance, PerformConfig, perform
 from phygile.finetune.tracker import train_captions
 from phygile.gen.data import MotionTextData, excluded_clips
 from phygile.gen.inference import TextToMotion
-from phygile.gen.train import TrainConfig, live_logger, save_generator, train_step, validation_batch, validation_loss
+from phygile.gen.train import (
+    TrainConfig,
+    live_logger,
+    save_generator,
+    train_step,
+    validation_batch,
+    validation_loss,
+    warmup_lr,
+)
 from phygile.gmt.config import GMTConfig
 from phygile.robot.g1 import G1
 
@@ -124,10 +133,6 @@ def _finite(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def _lr(step: int, cfg: FinetuneGenConfig) -> float:
-    return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
-
-
 def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, feature_cfg: FeatureConfig,
                        gmt_cfg: GMTConfig, robot: G1, generator_dir: str | Path, policy: str | Path,
                        motions: str | Path, difficulty: str | Path, asfo: str | Path | None, features_dir: str | Path,
@@ -177,6 +182,8 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
                                     "kept": kept.state(), "history": history})
 
     draws = [np.random.default_rng([cfg.seed, r]).permutation(len(captions))[: cfg.prompts] for r in range(cfg.rounds)]
+    if live_dir is not None and resumed:
+        truncate_curves(live_dir, (collected - 1) * cfg.steps + step)
     live = live_logger(None if live_dir is None else Path(live_dir), resume=resumed)
     bar = progress(desc="finetune_gen", total=cfg.rounds * (cfg.steps + 1), unit="step", disable=not progress_bar,
                    initial=collected + max(0, collected - 1) * cfg.steps + (step if collected else 0))
@@ -221,7 +228,7 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
             model.train()
             while step < cfg.steps:
                 batch = data.sample_batch(rng, cfg.batch_size, tcfg.max_frames)
-                logs = train_step(model, opt, params, batch, _lr(step, cfg), tcfg.grad_clip)
+                logs = train_step(model, opt, params, batch, warmup_lr(step, cfg.lr, cfg.warmup), tcfg.grad_clip)
                 step += 1
                 done = (collected - 1) * cfg.steps + step
                 if live is not None and (step % cfg.log_every == 0 or step == cfg.steps):

@@ -34,7 +34,7 @@ from phygile.core.checkpoint import (
     save_checkpoint,
 )
 from phygile.core.distributed import Ranks, average_gradients, broadcast_parameters, init_process_group
-from phygile.core.io import atomic_path, write_json
+from phygile.core.io import atomic_path, truncate_curves, write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress as progress_bar
 from phygile.core.text_encoder import cached_encoder
@@ -84,8 +84,9 @@ class Paths:
     live: Path | None = None
 
 
-def _lr(step: int, cfg: TrainConfig) -> float:
-    return cfg.lr * min(1.0, (step + 1) / max(cfg.warmup, 1))
+def warmup_lr(step: int, lr: float, warmup: int) -> float:
+    """Learning rate of optimizer step ``step``: linear warm-up over ``warmup`` steps to ``lr``, then constant."""
+    return lr * min(1.0, (step + 1) / max(warmup, 1))
 
 
 def validation_batch(features: Path, motions: Path, stats: FeatureStats, encoder: Any, difficulty: Path | None,
@@ -165,6 +166,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if ranks.distributed:
         broadcast_parameters(model)  # identical starting weights on every rank
         torch.manual_seed(tcfg.seed + ranks.rank + start)  # each rank its own timesteps and noise
+    if paths.live is not None and start > 0 and ranks.is_main:
+        truncate_curves(paths.live, start)
     live = live_logger(paths.live, resume=start > 0) if ranks.is_main else None
     model.train()
     history: list[dict[str, float]] = []
@@ -177,14 +180,14 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
         if device != "cpu":
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-        logs = train_step(model, opt, params, batch, _lr(step, tcfg), tcfg.grad_clip)
+        logs = train_step(model, opt, params, batch, warmup_lr(step, tcfg.lr, tcfg.warmup), tcfg.grad_clip)
         done = step + 1
         if not ranks.is_main:
             continue
         if val_batch is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
             val_loss = validation_loss(model, val_batch, tcfg.seed)
         if done % tcfg.log_every == 0 or done == tcfg.steps:
-            row = {**logs, "val_x0_mse": val_loss, "lr": _lr(step, tcfg)}
+            row = {**logs, "val_x0_mse": val_loss, "lr": warmup_lr(step, tcfg.lr, tcfg.warmup)}
             history.append({"step": done, **row})
             bar.set_postfix(loss=f"{logs['loss']:.4f}", val=f"{val_loss:.4f}", refresh=False)
             if live is not None:

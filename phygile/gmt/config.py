@@ -125,8 +125,9 @@ class ObsConfig:
 class RewardConfig:
     """Reward weights and σ (paper, GMT appendix reward table; ``gmt.rewards``). r = w·exp(−e/σ²).
 
-    ``scale_by_dt``: mjlab multiplies every term by the step dt; here the default is **off**, so a
-    perfectly tracked step earns Σw = 5.3 and terms read as in the paper's table.
+    ``scale_by_dt``: mjlab multiplies every term by the control step ``dt`` (which must be the env's); the
+    dataclass default is **off**, so a perfectly tracked step earns Σw = 5.3 and terms read as in the paper's
+    table; ``params.yaml`` turns it on (returns in the range PPO's absolute value clip is made for).
     """
 
     anchor_pos_w: float = 0.8

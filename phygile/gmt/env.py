@@ -9,7 +9,7 @@ physics dt 0.005 s × decimation 4):
    origin ``q_origin`` is the default pose (``action_origin="default"``, the paper's ``q_default + s·a``)
    or the reference joint positions of the frame the step is scored on (``"reference"``: a residual
    around the reference, so the zero action is PD tracking of the motion);
-2. due pushes (DR), one ``MujocoBatchSim.step``;
+2. due pushes (DR), one simulator step (``MujocoBatchSim`` on the CPU, ``MujocoWarpSim`` on a GPU: ``backend``);
 3. reference time advances by one control step per env (frame = start frame + steps · dt · fps);
 4. rewards (paper, GMT appendix reward table), terminations and time-outs. Time-outs are the 10 s episode
    limit **and** the end of the reference clip (the MDP's ``motion_ended``); they are reported in
@@ -61,7 +61,7 @@ def routing_log(route: Tensor) -> dict[str, Tensor]:
 
 
 class TrackingEnv(VecEnv):
-    """Batched G1 motion tracking on :class:`MujocoBatchSim` (rsl-rl ``VecEnv``; see the module docstring).
+    """Batched G1 motion tracking (rsl-rl ``VecEnv``) on :class:`MujocoBatchSim` or :class:`MujocoWarpSim` (``backend``).
 
     ``sampler`` picks (clip, start frame) at resets (default :class:`UniformSampler`, clip ∝ duration if
     ``cfg.motion.weight_by_duration``). ``extras["log"]`` holds per-step means: ``Reward/<term>``,
@@ -84,6 +84,9 @@ class TrackingEnv(VecEnv):
         self.device = torch.device(device)
         self.sim = make_sim(backend, robot, self.num_envs, nthread=nthread, device=self.device)
         self.dt = self.sim.dt
+        if cfg.rewards.scale_by_dt and abs(cfg.rewards.dt - self.dt) > 1e-9:
+            raise ValueError(f"gmt.rewards.dt: {cfg.rewards.dt} s, but the control step of this robot is {self.dt} s "
+                             "(rewards are scaled by the control step: set gmt.rewards.dt to it)")
         self.max_episode_length = round(cfg.terminations.episode_length_s / self.dt)
         self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed) + 1)

@@ -7,7 +7,8 @@ Channels (log/publish time in nanoseconds, one message per step unless noted):
 - ``/skeleton`` — ``foxglove.SceneUpdate``: two entities (``{robot_prefix}/skeleton``,
   ``{ref_prefix}/skeleton``) with a sphere per body and a ``LINE_LIST`` of parent→child bones, world frame.
 - ``/joint_states`` — ``phygile.JointStates`` (Foxglove has no joint-state schema): names, positions, velocities.
-- ``/reward_terms`` — ``phygile.RewardTerms``: per-step reward terms + env id.
+- ``/reward_terms`` — ``phygile.RewardTerms``: per-step weighted reward terms as the env computes them (× the control
+  step under ``gmt.rewards.scale_by_dt``) + env id.
 - ``/episode_metrics`` — ``phygile.EpisodeMetrics``: one message per :meth:`RolloutWriter.write_episode`.
 
 The schemas are the subsets of Foxglove's JSON schemas this module writes; non-finite floats are logged as null.

@@ -47,7 +47,7 @@ from tensordict import TensorDict
 
 from phygile.core.checkpoint import config_signature, content_digest, save_checkpoint
 from phygile.core.distributed import Ranks, barrier, init_process_group
-from phygile.core.io import write_json
+from phygile.core.io import truncate_curves, write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.mirror import mirror_clip
@@ -386,20 +386,6 @@ def chunks(start: int, total: int, save_interval: int) -> list[tuple[int, int]]:
         out.append((it, end - it + 1))
         it = end + 1
     return out
-
-
-def truncate_curves(live_dir: str | Path, last_step: int) -> None:
-    """Drop the dvclive curve rows after ``last_step`` (a killed run logged iterations its checkpoint lacks)."""
-    for tsv in Path(live_dir, "plots", "metrics").rglob("*.tsv"):
-        lines = tsv.read_text(encoding="utf-8").splitlines(keepends=True)
-        if not lines:
-            continue
-        col = lines[0].rstrip("\n").split("\t").index("step") if "step" in lines[0] else 0
-        keep = [lines[0]] + [ln for ln in lines[1:] if ln.strip() and int(ln.split("\t")[col]) <= last_step]
-        if len(keep) != len(lines):
-            tmp = tsv.with_name(f".{tsv.name}.tmp")
-            tmp.write_text("".join(keep), encoding="utf-8")
-            os.replace(tmp, tsv)
 
 
 def checkpoints(out_dir: str | Path) -> list[tuple[int, Path]]:

@@ -178,7 +178,8 @@ class PushScheduler:
 
 
 class DomainRandomizer:
-    """Startup parameters + pushes for one :class:`MujocoBatchSim`, deterministic from ``seed``.
+    """Startup parameters + pushes for one simulator (:class:`MujocoBatchSim` or :class:`MujocoWarpSim`),
+    deterministic from ``seed``.
 
     Construct once after the sim (startup randomization is written into its batch). Each control step:
     ``push()`` then ``sim.step(...)``; at episode resets ``pushes.reset(env_ids)`` restarts the timers.

@@ -111,6 +111,9 @@ class MujocoWarpSim:
         if self.device.type == "cuda":  # one stream for torch and Warp (see the module docstring)
             torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(self.wp_device)))
         self._bind()
+        # contact forces of the last substep's solve, copied out of the step (the graph replays into this buffer)
+        self._cfrc = wp.empty_like(self.dw.cfrc_ext)
+        self._cfrc_t = wp.to_torch(self._cfrc)
         lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
         self.ctrl_range = m.actuator_ctrlrange.copy()
         self._ctrl_lo = torch.as_tensor(lo, dtype=torch.float32, device=self.device)
@@ -243,9 +246,6 @@ class MujocoWarpSim:
 
     def _run(self) -> None:
         wp = self._wp
-        if not hasattr(self, "_cfrc"):
-            self._cfrc = wp.empty_like(self.dw.cfrc_ext)
-            self._cfrc_t = wp.to_torch(self._cfrc)
         if not self._graph_enabled:
             self._substeps()
             return

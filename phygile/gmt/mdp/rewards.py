@@ -18,7 +18,8 @@ ankle-roll and wrist-yaw links with contact force > 1 N (w −0.1). The joint-li
 the reference (the zero action of the residual action space) earns −4.8 per step from it, more than the
 tracking terms' +3.7, so ending an episode early *paid* (docs/tracker.md).
 
-dt: terms are **not** multiplied by the step dt unless ``RewardConfig.scale_by_dt`` (mjlab's convention).
+dt: with ``RewardConfig.scale_by_dt`` (mjlab's convention; on in ``params.yaml``) every term is multiplied by the
+control step, which keeps returns in the range of PPO's absolute value-clip (docs/tracker.md).
 """
 
 from __future__ import annotations
