@@ -362,6 +362,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
@@ -375,7 +376,6 @@ stages:
       - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
       - phygile/gmt/expansion.py
-      - phygile/gmt/math.py
       - phygile/gmt/mdp
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
@@ -422,6 +422,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
@@ -436,7 +437,6 @@ stages:
       - phygile/gmt/env.py
       - phygile/gmt/evaluate.py
       - phygile/gmt/expansion.py
-      - phygile/gmt/math.py
       - phygile/gmt/mcap_log.py
       - phygile/gmt/mdp
       - phygile/gmt/moe.py
@@ -481,6 +481,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
@@ -507,7 +508,6 @@ stages:
       - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
       - phygile/gmt/expansion.py
-      - phygile/gmt/math.py
       - phygile/gmt/mdp
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
@@ -562,6 +562,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
@@ -589,7 +590,6 @@ stages:
       - phygile/gmt/curriculum.py
       - phygile/gmt/env.py
       - phygile/gmt/expansion.py
-      - phygile/gmt/math.py
       - phygile/gmt/mdp
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
@@ -645,6 +645,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
@@ -675,7 +676,6 @@ stages:
       - phygile/gmt/__init__.py
       - phygile/gmt/config.py
       - phygile/gmt/env.py
-      - phygile/gmt/math.py
       - phygile/gmt/mcap_log.py
       - phygile/gmt/mdp
       - phygile/gmt/motion_lib.py
@@ -722,6 +722,7 @@ stages:
       - phygile/core/params.py
       - phygile/core/progress.py
       - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
@@ -731,7 +732,6 @@ stages:
       - phygile/gmt/__init__.py
       - phygile/gmt/config.py
       - phygile/gmt/export.py
-      - phygile/gmt/math.py
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
@@ -776,7 +776,6 @@ stages:
       - phygile/gen
       - phygile/gmt/__init__.py
       - phygile/gmt/config.py
-      - phygile/gmt/math.py
       - phygile/gmt/mcap_log.py
       - phygile/gmt/motion_lib.py
       - phygile/robot

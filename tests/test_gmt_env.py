@@ -11,6 +11,7 @@ import torch
 from tensordict import TensorDict
 
 from phygile.core import rotations as R
+from phygile.core.params import ParamsError
 from phygile.data.motion import MotionClip, read_motions, write_motions
 from phygile.data.synth.library import generate_clip
 from phygile.gmt import GMTConfig, MotionLibrary, ref_to_sim_state
@@ -81,7 +82,7 @@ def test_reset_is_exactly_on_reference(robot, lib, cfg):
     assert torch.allclose(state.qpos, ref_to_sim_state(ref).qpos, atol=1e-5)
     assert torch.allclose(state.body_pos, ref.body_pos, atol=1e-4)
     zero = torch.zeros(6, 29)
-    _, terms = compute_rewards(state, ref, zero, zero, env.idx, cfg.rewards)
+    _, terms = compute_rewards(state, ref, zero, zero, env.idx, cfg.rewards, env.dt)
     r = cfg.rewards
     best = r.anchor_pos_w + r.anchor_ori_w + r.body_pos_w + r.body_ori_w + r.body_lin_vel_w + r.body_ang_vel_w
     tracking = sum(terms[k] for k in TRACKING)
@@ -128,7 +129,7 @@ def test_motion_end_is_a_time_out(robot, lib, cfg):
 
 def test_rewards_scaled_by_the_control_step(robot, lib, cfg):
     """``gmt.rewards.scale_by_dt`` (the CPU default): the same rollout earns dt × the unscaled reward, so returns stay
-    inside PPO's absolute value-clip range; a ``dt`` that is not the env's control step is refused."""
+    inside PPO's absolute value-clip range; dt is the env's own control step, not a setting of its own."""
     scaled_cfg = replace(cfg, rewards=replace(cfg.rewards, scale_by_dt=True))
     plain, scaled = _env(robot, lib, cfg), _env(robot, lib, scaled_cfg)
     assert scaled.dt == pytest.approx(0.02)
@@ -137,8 +138,8 @@ def test_rewards_scaled_by_the_control_step(robot, lib, cfg):
         _, r_plain, _, _ = plain.step(a)
         _, r_scaled, _, _ = scaled.step(a)
         torch.testing.assert_close(r_scaled, r_plain * scaled.dt)
-    with pytest.raises(ValueError, match=r"gmt\.rewards\.dt"):
-        _env(robot, lib, replace(cfg, rewards=replace(cfg.rewards, scale_by_dt=True, dt=0.01)))
+    with pytest.raises(ParamsError, match=r"gmt\.rewards\.dt: unknown key"):  # dt is not a setting of its own
+        GMTConfig.from_params({"rewards": {"scale_by_dt": True, "dt": 0.01}})
 
 
 def test_same_seed_same_rollout(robot, lib, cfg):

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from phygile.core import rotations as R
+from phygile.core import rotations_torch as gm
 from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip
 from phygile.gmt import (
@@ -21,7 +22,6 @@ from phygile.gmt import (
     UniformSampler,
     ref_to_sim_state,
 )
-from phygile.gmt import math as gm
 from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, policy_terms
 from phygile.robot.kinematics import forward_kinematics
 from phygile.sim.state import SimState
@@ -247,8 +247,8 @@ def test_yaw_and_translation_invariance(lib, cfg, idx) -> None:
     o2 = compute_observations(state2, ref_cmd2, act, idx, cfg.obs, noise=False)
     for k in o1:
         torch.testing.assert_close(o1[k], o2[k], atol=2e-4, rtol=1e-4)
-    r1, t1 = compute_rewards(state, ref_cmd.select(0), act, prev, idx, cfg.rewards)
-    r2, _ = compute_rewards(state2, ref_cmd2.select(0), act, prev, idx, cfg.rewards)
+    r1, t1 = compute_rewards(state, ref_cmd.select(0), act, prev, idx, cfg.rewards, dt=0.02)
+    r2, _ = compute_rewards(state2, ref_cmd2.select(0), act, prev, idx, cfg.rewards, dt=0.02)
     torch.testing.assert_close(r1, r2, atol=1e-4, rtol=1e-4)
     assert float(t1["body_pos"].min()) < 0.99  # not a trivially perfect case
     # and the observation does change when only the robot moves
@@ -262,7 +262,7 @@ def test_perfect_tracking_rewards_and_no_termination(lib, cfg, idx) -> None:
     ref_cmd, state = _batch(lib, cfg)
     ref = ref_cmd.select(0)
     act = torch.randn(4, 29, generator=torch.Generator().manual_seed(2))
-    total, terms = compute_rewards(state, ref, act, act.clone(), idx, cfg.rewards)
+    total, terms = compute_rewards(state, ref, act, act.clone(), idx, cfg.rewards, dt=0.02)
     rc = cfg.rewards
     weights = {"anchor_pos": rc.anchor_pos_w, "anchor_ori": rc.anchor_ori_w, "body_pos": rc.body_pos_w,
                "body_ori": rc.body_ori_w, "body_lin_vel": rc.body_lin_vel_w, "body_ang_vel": rc.body_ang_vel_w}
@@ -274,11 +274,11 @@ def test_perfect_tracking_rewards_and_no_termination(lib, cfg, idx) -> None:
     terminated, time_out, _ = compute_terminations(state, ref, idx, cfg.terminations)
     assert not terminated.any() and not time_out.any()
     # dt scaling is opt-in
-    _, scaled = compute_rewards(state, ref, act, act, idx, replace(rc, scale_by_dt=True))
+    _, scaled = compute_rewards(state, ref, act, act, idx, replace(rc, scale_by_dt=True), dt=0.02)
     torch.testing.assert_close(scaled["body_pos"], torch.full((4,), 0.02), atol=1e-5, rtol=0)
     # the tracking terms fall off with error
     off = replace(state, body_pos=state.body_pos + torch.tensor([0.2, 0.0, 0.0]))
-    _, t_off = compute_rewards(off, ref, act, act, idx, rc)
+    _, t_off = compute_rewards(off, ref, act, act, idx, rc, dt=0.02)
     torch.testing.assert_close(t_off["anchor_pos"], torch.full((4,), 0.8 * math.exp(-0.04 / 0.04)), atol=1e-4, rtol=0)
     torch.testing.assert_close(t_off["body_pos"], torch.full((4,), 1.0), atol=1e-4, rtol=0)  # re-anchored in x/y
 
@@ -301,13 +301,13 @@ def test_action_rate_joint_limit_and_contacts(robot, lib, cfg, idx) -> None:
     s = replace(state, qpos=qpos, contact_force=cf)
     a, prev = torch.zeros(4, 29), torch.zeros(4, 29)
     a[1, :2] = torch.tensor([1.0, 2.0])
-    _, t = compute_rewards(s, ref, a, prev, idx, cfg.rewards)
+    _, t = compute_rewards(s, ref, a, prev, idx, cfg.rewards, dt=0.02)
     torch.testing.assert_close(t["joint_limit"], torch.tensor([-20.0, -10.0, 0.0, 0.0]))
     torch.testing.assert_close(t["undesired_contacts"], torch.tensor([0.0, 0.0, -0.2, 0.0]))
     torch.testing.assert_close(t["action_rate"], torch.tensor([0.0, -0.5, 0.0, 0.0]))
     # with a 0.02 rad tolerance the 0.01 rad overshoot of env 1 no longer counts; the 0.1 rad ones still do
     tol = replace(cfg.rewards, joint_limit_tolerance=0.02)
-    _, t_tol = compute_rewards(s, ref, a, prev, idx, tol)
+    _, t_tol = compute_rewards(s, ref, a, prev, idx, tol, dt=0.02)
     torch.testing.assert_close(t_tol["joint_limit"], torch.tensor([-20.0, 0.0, 0.0, 0.0]))
 
 

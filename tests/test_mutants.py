@@ -23,12 +23,12 @@ import pytest
 import torch
 
 from phygile.core import rotations as R
+from phygile.core import rotations_torch as gm
 from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip
 from phygile.features import layout as L
 from phygile.features.extract import body_fk, extract_features, point_positions, stance_offsets
 from phygile.gmt import GMTConfig, GMTIndices, MotionLibrary, SequentialSampler, ref_to_sim_state
-from phygile.gmt import math as gm
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mdp import compute_rewards
 from phygile.robot import G1, JOINT_NAMES
@@ -139,13 +139,13 @@ def test_mutant1_every_reward_term_at_known_nonzero_errors(robot, ref_batch) -> 
     }
     assert w == {"anchor_pos": 0.8, "anchor_ori": 0.5, "body_pos": 1.0, "body_ori": 1.0, "body_lin_vel": 1.0,
                  "body_ang_vel": 1.0}  # the paper's weights, used in ``expected``
-    total, terms = compute_rewards(s, ref, act, prev, idx, cfg)
+    total, terms = compute_rewards(s, ref, act, prev, idx, cfg, dt=0.02)
     assert set(terms) == set(expected)
     for k, v in expected.items():
         np.testing.assert_allclose(terms[k].numpy(), v, atol=1e-6, rtol=0, err_msg=k)
     np.testing.assert_allclose(total.numpy(), np.sum([v for v in expected.values()], axis=0), atol=1e-6)
     # mjlab's convention: every term × dt
-    _, scaled = compute_rewards(s, ref, act, prev, idx, replace(cfg, scale_by_dt=True))
+    _, scaled = compute_rewards(s, ref, act, prev, idx, replace(cfg, scale_by_dt=True), dt=0.02)
     for k, v in expected.items():
         np.testing.assert_allclose(scaled[k].numpy(), 0.02 * np.asarray(v), atol=1e-7, rtol=0, err_msg=k)
 
@@ -184,7 +184,7 @@ def test_mutant2_env_scores_the_frame_after_the_step(robot) -> None:
         e_before = (before.body_pos[:, a] - state.body_pos[:, a]).square().sum(-1)
         assert bool(((torch.exp(-e_before / 0.04) - torch.exp(-e_pos / 0.04)).abs() > 0.02).all())
         # the whole reward against frame k (the frame index computed by hand, not taken from the env)
-        total, _ = compute_rewards(state, now, act, prev, env.idx, cfg.rewards)
+        total, _ = compute_rewards(state, now, act, prev, env.idx, cfg.rewards, env.dt)
         torch.testing.assert_close(rew, total, atol=1e-5, rtol=0)
         # action rate: −0.1·‖a_k − a_{k−1}‖² (a_0 = 0 after the reset)
         torch.testing.assert_close(extras["reward_terms"]["action_rate"], -0.1 * (act - prev).square().sum(-1),

@@ -3,7 +3,7 @@
 * features → inverse → features for random valid poses (joints within limits, any heading, moderate tilt);
 * mirror ∘ mirror = identity on motions, 262-D features, caption text and tags (and mirroring commutes with
   feature extraction);
-* the numpy (:mod:`phygile.core.rotations`) and torch (:mod:`phygile.gmt.math`) quaternion helpers agree;
+* the numpy (:mod:`phygile.core.rotations`) and torch (:mod:`phygile.core.rotations_torch`) quaternion helpers agree;
 * resampling to the same fps is the identity, to an integer multiple keeps every source frame.
 
 Each test draws few, small examples (``max_examples`` ≤ 40, clips of ≤ 8 frames) so the file runs in seconds.
@@ -21,13 +21,13 @@ from hypothesis.extra import numpy as hnp
 
 from phygile.asfo.mirror import mirror_tags, mirror_text
 from phygile.core import rotations as R
+from phygile.core import rotations_torch as gm
 from phygile.data.ingest import resample
 from phygile.data.mirror import mirror_clip
 from phygile.data.motion import MotionClip
 from phygile.features.extract import canonicalize, extract_features
 from phygile.features.inverse import features_to_motion
 from phygile.features.mirror import mirror_features
-from phygile.gmt import math as gm
 from phygile.robot import G1
 
 FPS = 30.0

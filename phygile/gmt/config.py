@@ -125,8 +125,8 @@ class ObsConfig:
 class RewardConfig:
     """Reward weights and σ (paper, GMT appendix reward table; ``gmt.rewards``). r = w·exp(−e/σ²).
 
-    ``scale_by_dt``: mjlab multiplies every term by the control step ``dt`` (which must be the env's); the
-    dataclass default is **off**, so a perfectly tracked step earns Σw = 5.3 and terms read as in the paper's
+    ``scale_by_dt``: mjlab multiplies every term by the control step ``dt`` (the env's, passed to
+    :func:`~phygile.gmt.mdp.compute_rewards`); the dataclass default is **off**, so a perfectly tracked step earns Σw = 5.3 and terms read as in the paper's
     table; ``params.yaml`` turns it on (returns in the range PPO's absolute value clip is made for).
     """
 
@@ -148,7 +148,6 @@ class RewardConfig:
     undesired_contacts_w: float = -0.1
     contact_threshold: float = bounded(1.0, ge=0)  # N
     scale_by_dt: bool = False
-    dt: float = 0.02  # control step (s), used only when scale_by_dt
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> RewardConfig:

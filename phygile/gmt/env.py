@@ -84,9 +84,6 @@ class TrackingEnv(VecEnv):
         self.device = torch.device(device)
         self.sim = make_sim(backend, robot, self.num_envs, nthread=nthread, device=self.device)
         self.dt = self.sim.dt
-        if cfg.rewards.scale_by_dt and abs(cfg.rewards.dt - self.dt) > 1e-9:
-            raise ValueError(f"gmt.rewards.dt: {cfg.rewards.dt} s, but the control step of this robot is {self.dt} s "
-                             "(rewards are scaled by the control step: set gmt.rewards.dt to it)")
         self.max_episode_length = round(cfg.terminations.episode_length_s / self.dt)
         self.domain_rand = DomainRandomizer(domain_rand, self.sim, seed=seed)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed) + 1)
@@ -217,7 +214,8 @@ class TrackingEnv(VecEnv):
         self.episode_length_buf += 1
 
         ref = self.reference()
-        reward, terms = compute_rewards(state, ref, self.actions, self.prev_actions, self.idx, self.cfg.rewards)
+        reward, terms = compute_rewards(state, ref, self.actions, self.prev_actions, self.idx, self.cfg.rewards,
+                                        self.dt)
         terminated, time_out, reasons = compute_terminations(state, ref, self.idx, self.cfg.terminations,
                                                              self.motion_ended())
         time_out = (time_out | (self.episode_length_buf >= self.max_episode_length)) & ~terminated

@@ -24,9 +24,9 @@ import numpy as np
 import torch
 
 from phygile.core import rotations as R
+from phygile.core.rotations_torch import quat_rotate_inv
 from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip
-from phygile.gmt.math import quat_rotate_inv
 from phygile.robot.g1 import G1
 from phygile.robot.kinematics import forward_kinematics, lowest_point
 from phygile.sim.state import SimState

@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 import torch
 
+from phygile.core.rotations_torch import quat_rotate_inv
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.mujoco_backend import StepResult
 from phygile.sim.state import SimState
@@ -55,13 +56,6 @@ def available() -> tuple[bool, str]:
 
 def _warp_device(device: torch.device) -> str:
     return "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}"
-
-
-def _quat_rotate_inv(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors v (n, 3) by the inverse of unit quaternions q (n, 4, wxyz)."""
-    w, u = q[:, :1], -q[:, 1:]
-    t = 2.0 * torch.linalg.cross(u, v)
-    return v + w * t + torch.linalg.cross(u, t)
 
 
 class MujocoWarpSim:
@@ -227,7 +221,7 @@ class MujocoWarpSim:
         quat = qpos[ids, 3:7]
         quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)
         qvel[ids, 0:3] += lin
-        qvel[ids, 3:6] += _quat_rotate_inv(quat, ang)
+        qvel[ids, 3:6] += quat_rotate_inv(quat, ang)
 
     # -- stepping ------------------------------------------------------------------------------------
     def clamp_targets(self, targets: torch.Tensor) -> torch.Tensor:

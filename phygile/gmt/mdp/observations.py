@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import torch
 
+from phygile.core.rotations_torch import quat_conj, quat_mul, quat_rotate_inv, quat_to_6d, yaw_quat
 from phygile.gmt.config import GMTIndices, ObsConfig
-from phygile.gmt.math import quat_conj, quat_mul, quat_rotate_inv, quat_to_6d, yaw_quat
 from phygile.gmt.motion_lib import RefState
 from phygile.sim.state import SimState
 

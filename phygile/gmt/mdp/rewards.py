@@ -19,15 +19,15 @@ the reference (the zero action of the residual action space) earns −4.8 per st
 tracking terms' +3.7, so ending an episode early *paid* (docs/tracker.md).
 
 dt: with ``RewardConfig.scale_by_dt`` (mjlab's convention; on in ``params.yaml``) every term is multiplied by the
-control step, which keeps returns in the range of PPO's absolute value-clip (docs/tracker.md).
+control step the env passes in, which keeps returns in the range of PPO's absolute value-clip (docs/tracker.md).
 """
 
 from __future__ import annotations
 
 import torch
 
+from phygile.core.rotations_torch import quat_conj, quat_error_angle, quat_mul, quat_rotate, yaw_quat
 from phygile.gmt.config import GMTIndices, RewardConfig
-from phygile.gmt.math import quat_conj, quat_error_angle, quat_mul, quat_rotate, yaw_quat
 from phygile.gmt.motion_lib import RefState
 from phygile.sim.state import SimState
 
@@ -105,8 +105,9 @@ def undesired_contacts(contact_force: Tensor, bodies: Tensor, threshold: float) 
 
 
 def compute_rewards(state: SimState, ref: RefState, actions: Tensor, prev_actions: Tensor, idx: GMTIndices,
-                    cfg: RewardConfig) -> tuple[Tensor, dict[str, Tensor]]:
-    """(total (E,), {name: weighted term (E,)}) for the step that produced ``state`` with ``actions``."""
+                    cfg: RewardConfig, dt: float) -> tuple[Tensor, dict[str, Tensor]]:
+    """(total (E,), {name: weighted term (E,)}) for the step that produced ``state`` with ``actions``; ``dt`` is
+    the control step (s), which scales every term when ``cfg.scale_by_dt``."""
     c = cfg
     terms = {
         "anchor_pos": c.anchor_pos_w * exp_kernel(anchor_pos_error(state, ref, idx), c.anchor_pos_sigma),
@@ -122,5 +123,5 @@ def compute_rewards(state: SimState, ref: RefState, actions: Tensor, prev_action
         * undesired_contacts(state.contact_force, idx.undesired_contact, c.contact_threshold),
     }
     if c.scale_by_dt:
-        terms = {k: v * c.dt for k, v in terms.items()}
+        terms = {k: v * dt for k, v in terms.items()}
     return torch.stack(list(terms.values())).sum(0), terms

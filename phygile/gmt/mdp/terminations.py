@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import torch
 
+from phygile.core.rotations_torch import projected_gravity
 from phygile.gmt.config import GMTIndices, TerminationConfig
-from phygile.gmt.math import projected_gravity
 from phygile.gmt.motion_lib import RefState
 from phygile.sim.state import SimState
 

@@ -1,4 +1,4 @@
-"""Batched torch quaternion helpers for the GMT MDP. Quaternions are **wxyz** (MuJoCo's order).
+"""Batched torch quaternion helpers (the GMT MDP, the MuJoCo Warp backend). Quaternions are **wxyz** (MuJoCo's order).
 
 Same conventions as the numpy :mod:`phygile.core.rotations`: ``a ⊗ b`` applies b then a; rotation
 matrices act on column vectors (``v_world = R @ v_body``); the 6D rotation is the first two *columns*
