@@ -16,10 +16,11 @@ TEST_PINS := $(shell sed -n '/^hypothesis==/p; /^sortedcontainers==/p' requireme
 
 install: $(STAMP)
 
+# --no-compile: pip does not byte-compile every installed file (torch alone has thousands); Python compiles what it imports
 $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q -r requirements.lock
-	$(PY) -m pip install -q $(TEST_PINS)
+	$(PY) -m pip install -q --no-compile -r requirements.lock
+	$(PY) -m pip install -q --no-compile $(TEST_PINS)
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	@rm -f $(VENV)/.installed-* && touch $@
 

@@ -15,6 +15,7 @@ synthesize:
   min_seconds: 3.0
   max_seconds: 8.0
   captions_per_clip: 3
+  workers: 0              # processes making clips (0: all CPUs); the same bytes for any count
   seed: 0
 
 retarget:                  # human motion capture -> G1 (docs/retarget.md); ingest reads the output

@@ -14,6 +14,7 @@ synthesize:
   min_seconds: 3.0
   max_seconds: 8.0
   captions_per_clip: 3
+  workers: 0              # processes making clips (0: all CPUs); the same bytes for any count
   seed: 0
 
 retarget:                  # human motion capture -> G1 (docs/retarget.md); ingest reads the output
@@ -425,7 +426,7 @@ perform:                  # text -> generate-simulate-select (paper, "Physics-Pr
   nthread: 0
 
 finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, generator frozen
-  rounds: 3
+  rounds: 2               # 3 until 2026-12-22: cut for the 60 min pipeline budget (docs/finetune.md)
   iterations: 100         # PPO iterations per round (train_gmt's PPO settings)
   prompts: 24             # training captions rolled out per round
   seconds: 3.0
@@ -437,7 +438,7 @@ finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, gene
 
 finetune_gen:             # the generator fine-tuned on what the fine-tuned tracker executed (an extension: docs/finetune.md)
   rounds: 1
-  prompts: 48             # training captions rolled out per round (generate-simulate-select)
+  prompts: 32             # training captions rolled out per round (generate-simulate-select)
   seconds: 3.0
   keep: executed          # executed: prompts executed to the end | partial: also what ran before a failure
   min_generated_s: 1.0    # keep: partial - generated seconds executed before the failure

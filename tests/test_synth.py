@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -83,10 +85,14 @@ def test_library_files_and_manifest(library, robot):
 
 
 def test_deterministic(library, robot, tmp_path):
-    cfg, out, _, fams = library
+    """The same bytes again, and from 2 worker processes (each clip has its own generator)."""
+    cfg, out, metrics, fams = library
+    assert cfg.workers == 1
     out2 = tmp_path / "lib2"
-    synthesize(cfg, robot, out2, families=fams)
-    for f in sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file()):
+    assert synthesize(replace(cfg, workers=2), robot, out2, families=fams) == metrics
+    files = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(out2) for p in out2.rglob("*") if p.is_file())
+    for f in files:
         assert (out / f).read_bytes() == (out2 / f).read_bytes(), f
 
 

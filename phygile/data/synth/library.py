@@ -7,9 +7,13 @@ replacing ``out_dir`` atomically. Deterministic from ``cfg.seed`` (per-clip chil
 
 from __future__ import annotations
 
+import contextlib
 import io
+import multiprocessing as mp
 import os
 from collections import Counter
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +43,7 @@ class SynthConfig:
     max_seconds: float = bounded(8.0, gt=0)
     seed: int = 0
     captions_per_clip: int = bounded(3, ge=1)
+    workers: int = bounded(1, ge=0)  # processes making clips (0: all CPUs); the bytes do not depend on it
 
     @classmethod
     def from_params(cls, p: dict[str, Any] | None) -> SynthConfig:
@@ -139,42 +144,81 @@ def _manifest_entry(meta: dict[str, Any]) -> dict[str, Any]:
     return {k: meta[k] for k in keys}
 
 
+@dataclass
+class _ClipOut:
+    """One clip's files and figures, made in a worker and written by the parent in clip order."""
+
+    cid: str
+    csv: str
+    text: str
+    manifest: dict[str, Any]
+    figures: tuple[float, float, float, float, float]  # penetration, floating, floating in stance, skating, residual
+
+
+def _make_clip(i: int, child: np.random.SeedSequence, cfg: SynthConfig, robot: G1, ik: LegIK,
+               families: list[str | list[str]] | None) -> _ClipOut:
+    """Clip ``i`` from its own child generator: independent of every other clip (so of the worker count)."""
+    rng = np.random.default_rng(child)
+    names, seconds = sample_families(rng, cfg.min_seconds, cfg.max_seconds)
+    if families:
+        forced = families[i % len(families)]
+        names = [forced] if isinstance(forced, str) else list(forced)
+        seconds = max(seconds, sum(FAMILIES[n].min_seconds for n in names))
+    cid = clip_id(i)
+    clip, meta = generate_clip(names, rng, robot, cfg.fps, seconds, cid, cfg.captions_per_clip, ik)
+    fm = floor_metrics(robot, clip.qpos, cfg.fps)
+    stance = ~meta["flight"]
+    fs = floor_metrics(robot, clip.qpos[stance], cfg.fps) if stance.any() else fm
+    both = meta["contact"].all(axis=1)
+    residual = float(meta["ik_residual"][both].max()) if both.any() else 0.0
+    return _ClipOut(cid, clip_csv(clip), clip_text(clip), _manifest_entry(meta),
+                    (fm.penetration_mm, fm.floating_mm, fs.floating_mm, fm.skating_ratio, residual))
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(robot_cfg: Any) -> None:
+    robot = G1(robot_cfg)
+    _WORKER.update(robot=robot, ik=LegIK(robot))
+
+
+def _worker_clip(job: tuple[int, np.random.SeedSequence, SynthConfig, list[str | list[str]] | None]) -> _ClipOut:
+    i, child, cfg, families = job
+    return _make_clip(i, child, cfg, _WORKER["robot"], _WORKER["ik"], families)
+
+
 def synthesize(cfg: SynthConfig, robot: G1, out_dir: str | os.PathLike[str],
                families: list[str | list[str]] | None = None) -> dict[str, Any]:
     """Generate the library into ``out_dir`` (replaced atomically); returns the metrics dict.
 
     ``families`` forces the family (or chain) of clip i to ``families[i % len(families)]`` (tests).
+    With ``cfg.workers`` > 1 the clips are made in that many spawned processes (each builds the robot from
+    ``robot.cfg``); every clip has its own child generator, so the files are the same bytes for any count.
     """
-    root = np.random.SeedSequence(cfg.seed)
-    children = root.spawn(cfg.num_clips)
-    ik = LegIK(robot)
+    children = np.random.SeedSequence(cfg.seed).spawn(cfg.num_clips)
+    workers = min(cfg.workers or os.cpu_count() or 1, cfg.num_clips)
     manifest: dict[str, Any] = {}
-    pen, flo, flo_st, skate, res_st = [], [], [], [], []
-    with atomic_path(out_dir) as tmp:
+    figures: list[tuple[float, float, float, float, float]] = []
+    with contextlib.ExitStack() as stack:
+        if workers > 1:
+            pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                                           initializer=_init_worker, initargs=(robot.cfg,)))
+            jobs = ((i, children[i], cfg, families) for i in range(cfg.num_clips))
+            clips: Iterator[_ClipOut] = pool.map(_worker_clip, jobs, chunksize=4)
+        else:
+            ik = LegIK(robot)
+            clips = (_make_clip(i, children[i], cfg, robot, ik, families) for i in range(cfg.num_clips))
+        tmp = stack.enter_context(atomic_path(out_dir))
         (tmp / "motions").mkdir(parents=True)
         (tmp / "texts").mkdir()
-        for i in progress(range(cfg.num_clips), desc="synthesize", unit="clip", disable=cfg.num_clips < 20):
-            rng = np.random.default_rng(children[i])
-            names, seconds = sample_families(rng, cfg.min_seconds, cfg.max_seconds)
-            if families:
-                forced = families[i % len(families)]
-                names = [forced] if isinstance(forced, str) else list(forced)
-                seconds = max(seconds, sum(FAMILIES[n].min_seconds for n in names))
-            cid = clip_id(i)
-            clip, meta = generate_clip(names, rng, robot, cfg.fps, seconds, cid, cfg.captions_per_clip, ik)
-            (tmp / "motions" / f"{cid}.csv").write_text(clip_csv(clip), encoding="utf-8")
-            (tmp / "texts" / f"{cid}.txt").write_text(clip_text(clip), encoding="utf-8")
-            manifest[cid] = _manifest_entry(meta)
-            fm = floor_metrics(robot, clip.qpos, cfg.fps)
-            stance = ~meta["flight"]
-            fs = floor_metrics(robot, clip.qpos[stance], cfg.fps) if stance.any() else fm
-            pen.append(fm.penetration_mm)
-            flo.append(fm.floating_mm)
-            flo_st.append(fs.floating_mm)
-            skate.append(fm.skating_ratio)
-            both = meta["contact"].all(axis=1)
-            res_st.append(float(meta["ik_residual"][both].max()) if both.any() else 0.0)
+        for c in progress(clips, desc="synthesize", total=cfg.num_clips, unit="clip", disable=cfg.num_clips < 20):
+            (tmp / "motions" / f"{c.cid}.csv").write_text(c.csv, encoding="utf-8")
+            (tmp / "texts" / f"{c.cid}.txt").write_text(c.text, encoding="utf-8")
+            manifest[c.cid] = c.manifest
+            figures.append(c.figures)
         write_json(tmp / "manifest.json", manifest)
+    pen, flo, flo_st, skate, res_st = (list(col) for col in zip(*figures, strict=True)) if figures else ([],) * 5
     return library_metrics(manifest, pen, flo, flo_st, skate, res_st)
 
 
