@@ -2,7 +2,9 @@
 
 Input: the embedded default BVH files (``data/raw/bvh/``, 2 × 6 s at 30 fps) and, for real-motion variety,
 a G1 Moves clip exported onto a human-proportioned skeleton (:func:`phygile.retarget.export.g1_to_bvh`).
-Rows: the full solver (frame tasks + posture, joint / velocity limits, self-collision avoidance), the solver
+Rows: the full solver (frame tasks + posture, joint / velocity limits, self-collision avoidance; orientation
+targets from the files' joint rotations where the maps ask for them — the rest-pose calibration runs once
+per skeleton before the timed frames and is not counted), the solver
 without self-collision avoidance, and the baseline — bare MuJoCo forward kinematics of the same frames, the
 floor of any per-frame IK (one FK per QP iteration). The process is pinned to one CPU core and torch / BLAS to
 one thread.
@@ -28,7 +30,7 @@ from phygile.data.formats import read_motion
 from phygile.data.ingest import resample
 from phygile.retarget.bvh import format_bvh, parse_bvh
 from phygile.retarget.export import g1_to_bvh
-from phygile.retarget.human import HumanMotion, read_human, to_robot_frame
+from phygile.retarget.human import HumanMotion, bvh_to_human, read_human
 from phygile.retarget.joint_map import load_joint_map
 from phygile.retarget.solver import Retargeter, SolverConfig
 from phygile.robot import G1
@@ -42,8 +44,7 @@ def inputs(robot: G1) -> list[tuple[str, HumanMotion]]:
     clip = resample(read_motion("data/raw/g1-moves/motions/J_Dance5_Hype.csv", "mjlab_csv", 60.0), 30.0)
     bvh = parse_bvh(format_bvh(g1_to_bvh(robot, clip.qpos[:600], 30.0, proportions={"legs": 1.25, "arms": 1.35,
                                                                                     "torso": 1.2})), "dance.bvh")
-    out.append(("generic", HumanMotion("dance", 30.0, bvh.skeleton.names,
-                                       to_robot_frame(bvh.forward_kinematics()[0], 0.01, "y"))))
+    out.append(("generic", bvh_to_human(bvh, "dance", unit_scale=0.01, up_axis="y")))
     return out
 
 

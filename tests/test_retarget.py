@@ -16,11 +16,12 @@ from phygile.data.ingest import resample
 from phygile.retarget.bvh import BVH, Skeleton, format_bvh, parse_bvh, read_bvh
 from phygile.retarget.clip import CleanupConfig, GateConfig, retarget_clip, self_collision_frames
 from phygile.retarget.export import g1_to_bvh
-from phygile.retarget.human import HumanMotion, read_human, read_positions, to_robot_frame
+from phygile.retarget.human import HumanMotion, bvh_to_human, read_human, read_positions, to_robot_frame
 from phygile.retarget.joint_map import builtin_maps, load_joint_map
 from phygile.retarget.solver import Retargeter
 from phygile.retarget.stage import RetargetConfig, report_table, run_retarget
 from phygile.robot.floor import floor_metrics
+from phygile.robot.g1 import JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 G1_MOVES = ROOT / "data/raw/g1-moves/motions"
@@ -106,6 +107,19 @@ def test_position_channels_replace_the_offset_and_format_round_trips():
     assert bvh.forward_kinematics()[0][0, 0].tolist() == [4.0, 5.0, 6.0]
 
 
+def test_rest_pose_keeps_offsets_where_a_joint_has_position_channels():
+    """Rest pose = every rotation zero; a non-root joint animated by position channels sits at its OFFSET."""
+    text = _chain("ZXY", (5, 6, 7), (8, 9, 10), (4.0, 5.0, 6.0)).replace(
+        "CHANNELS 3 Zrotation Xrotation Yrotation\n    End", "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n    End")
+    text = "\n".join(ln + " 1 2 3" if ln.startswith("4.0 ") else ln for ln in text.splitlines()) + "\n"
+    bvh = parse_bvh(text, "p.bvh")
+    assert bvh.skeleton.channels[1][0] == "Xposition"
+    pos, rot = bvh.rest_pose()
+    np.testing.assert_allclose(pos, [[0, 0, 0], [0, -10, 0], [0, -10, 5]], atol=1e-12)
+    np.testing.assert_allclose(rot, np.broadcast_to(np.eye(3), (3, 3, 3)), atol=1e-12)
+    assert bvh.forward_kinematics()[0][0, 1].tolist() != [0.0, -10.0, 0.0]  # the frames move it
+
+
 @pytest.mark.parametrize(("edit", "where", "reason"), [
     (lambda t: t.rsplit("\n", 2)[0] + "\n", "line 20", "truncated"),  # the second frame line is gone
     (lambda t: t.replace("CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 3 Zrotation Xrotation"), "line 9",
@@ -143,6 +157,9 @@ def test_builtin_maps_load_and_name_their_joints():
         jm = load_joint_map(name)
         assert jm.legs["left"][0] == "LeftUpLeg" and "Hips" in jm.human_joints
         assert all(b.frame is not None for b in jm.bodies if b.orientation > 0)
+        frames = {b.body: b.frame for b in jm.bodies if b.frame is not None}
+        assert frames["left_wrist_yaw_link"].kind == "rotation" and frames["right_elbow_link"].kind == "rotation"
+        assert frames["left_ankle_roll_link"].kind == "heading" and frames["left_ankle_roll_link"].rotation
 
 
 @pytest.mark.parametrize(("text", "key", "reason"), [
@@ -157,6 +174,12 @@ def test_builtin_maps_load_and_name_their_joints():
     ("name: x\nlegs: {left: [A, B, C], right: [D, E, F]}\nfeet: {left: [C], right: [F]}\nbodies:\n"
      "  pelvis: {joint: A, orientation: 1, frame: {left: Q, right: A, up_from: mid, up_to: A}}\n",
      "key 'bodies.pelvis.frame'", "uses 'Q'"),
+    ("name: x\nlegs: {left: [A, B, C], right: [D, E, F]}\nfeet: {left: [C], right: [F]}\nbodies:\n"
+     "  pelvis: {joint: A, orientation: 1, frame: {forward: [A, B], rotation: 1}}\n",
+     "key 'bodies.pelvis.frame.rotation'", "true or false"),
+    ("name: x\nlegs: {left: [A, B, C], right: [D, E, F]}\nfeet: {left: [C], right: [F]}\nbodies:\n"
+     "  pelvis: {joint: A, orientation: 1, frame: rotations}\n",
+     "key 'bodies.pelvis.frame'", "must be 'rotation' or a mapping"),
 ])
 def test_bad_joint_map_names_the_key(tmp_path, text, key, reason):
     p = tmp_path / "map.yaml"
@@ -170,8 +193,12 @@ def test_bad_joint_map_names_the_key(tmp_path, text, key, reason):
 def _human_from_g1(robot, qpos, fps, up="y", order="ZXY", proportions=HUMAN, toe="ToeBase") -> HumanMotion:
     bvh = parse_bvh(format_bvh(g1_to_bvh(robot, qpos, fps, order=order, up=up, proportions=proportions,
                                          toe_name=toe)), "g1.bvh")
-    pos, _ = bvh.forward_kinematics()
-    return HumanMotion("g1", fps, list(bvh.skeleton.names), to_robot_frame(pos, 0.01, up))
+    return bvh_to_human(bvh, "g1", fps=fps, unit_scale=0.01, up_axis=up)
+
+
+def _positions_only(h: HumanMotion) -> HumanMotion:
+    """The same motion as a positions file gives it (no joint rotations, no rest pose)."""
+    return HumanMotion(h.clip_id, h.fps, h.names, h.positions, h.source)
 
 
 @pytest.fixture(scope="module")
@@ -201,15 +228,61 @@ def test_round_trip_of_procedural_g1_motion(robot, generic, family):
 
 
 def test_round_trip_of_real_g1_mocap(robot, generic):
-    """A real G1 Moves clip (4 s): joints back within 0.08 rad on average (wrist roll is not observable from
-    joint positions: see docs/retarget.md), keypoints within 1 cm, no more foot skating than the original."""
+    """A real G1 Moves clip (4 s): joints back within 0.05 rad on average, keypoints within 1 cm, no more foot
+    skating than the original; the wrist roll, which positions do not observe, comes from the file's rotations."""
     clip = resample(read_motion(G1_MOVES / "B_DadDance.csv", "mjlab_csv", 60.0), 30.0)
     q = clip.qpos[:120]
-    res = retarget_clip(_human_from_g1(robot, q, 30.0, order="YXZ"), generic, CleanupConfig(), GateConfig())
+    h = _human_from_g1(robot, q, 30.0, order="YXZ")
+    res = retarget_clip(h, generic, CleanupConfig(), GateConfig())
     assert res.rejected is None, res.rejected
-    assert np.abs(res.clip.dof_pos - q[:, 7:]).mean() < 0.08
+    err = np.abs(res.clip.dof_pos - q[:, 7:]).mean(axis=0)
+    assert err.mean() < 0.05, err.mean()
     assert res.metrics["keypoint_error_mm"] < 10
     assert res.metrics["skating"] <= floor_metrics(robot, q, 30.0).skating_ratio + 1e-9
+    roll = [i for i, n in enumerate(JOINT_NAMES) if "wrist_roll" in n]
+    assert err[roll].max() < 0.03, err[roll]
+    # the same positions without the rotations (a positions file): the wrist roll stays at rest, off by the
+    # clip's roll (this clip holds its hands turned by 0.2-0.3 rad)
+    pos_only = retarget_clip(_positions_only(h), generic, CleanupConfig(), GateConfig())
+    assert np.abs(pos_only.clip.dof_pos - q[:, 7:])[:, roll].mean() > 0.1
+
+
+def test_rest_pose_calibration_recovers_the_g1_body_rotations(robot, generic):
+    """The exporter's rest pose is the G1's zero pose; calibrated on it, the file's joint rotations give every
+    `rotation` body its G1 rotation exactly, in a y-up and a z-up file alike."""
+    from phygile.robot.kinematics import forward_kinematics
+
+    q = _procedural(robot, "wave", 1.0)
+    kin = forward_kinematics(robot, q)
+    for up in ("y", "z"):
+        h = _human_from_g1(robot, q, 30.0, up=up)
+        _, rot = generic.targets(h, generic.scale_of(h))
+        used = [k for k, b in enumerate(generic.active) if b.body in generic.rest_offsets(h)]
+        assert {generic.active[k].body for k in used} >= {"left_wrist_yaw_link", "right_elbow_link", "left_ankle_roll_link"}
+        for k in used:
+            np.testing.assert_allclose(rot[:, k], kin.xmat[:, robot.body_id(generic.active[k].body)], atol=2e-3)
+    z = np.zeros((1, robot.model.nq))
+    z[0, 3] = 1.0
+    h = _human_from_g1(robot, q, 30.0, up="z", proportions={"legs": 1.0, "arms": 1.0, "torso": 1.0})
+    zero = forward_kinematics(robot, z)  # the rest pose: the zero pose, every joint's axes the world's
+    np.testing.assert_allclose(h.rest_positions[h.names.index("LeftHand")],
+                               zero.xpos[0, robot.body_id("left_wrist_yaw_link")], atol=1e-9)
+    np.testing.assert_allclose(h.rest_rotations, np.broadcast_to(np.eye(3), h.rest_rotations.shape), atol=1e-12)
+
+
+def test_rest_pose_out_of_reach_drops_the_file_rotations(robot, caplog):
+    """A skeleton whose zero channels are no pose the G1 can take: warned, orientation from positions only."""
+    rt = Retargeter(robot, load_joint_map("generic"))
+    h = _human_from_g1(robot, _procedural(robot, "walk", 1.0), 30.0)
+    h.rest_positions = h.rest_positions.copy()
+    for j in ("LeftHand", "LeftHand_end", "RightHand", "RightHand_end"):  # hands a metre off their forearms
+        h.rest_positions[h.names.index(j)] += [0.0, 1.0, 1.0]
+    with caplog.at_level("WARNING"):
+        assert rt.rest_offsets(h) == {}
+    assert "rest pose" in caplog.text
+    res = retarget_clip(h, rt, CleanupConfig(), GateConfig())
+    ref = retarget_clip(_positions_only(h), rt, CleanupConfig(), GateConfig())
+    np.testing.assert_allclose(res.qpos, ref.qpos, atol=1e-9)
 
 
 def test_ground_alignment_puts_stance_feet_on_the_floor(robot, generic):
@@ -242,7 +315,7 @@ def test_skeleton_without_the_maps_joints_is_named(robot):
 
 def test_self_collision_frames_counts_an_arm_through_the_torso(robot):
     q = np.tile(np.concatenate([[0, 0, 0.79, 1, 0, 0, 0], robot.default_dof]), (3, 1))
-    j = {n: i for i, n in enumerate(__import__("phygile.robot.g1", fromlist=["JOINT_NAMES"]).JOINT_NAMES)}
+    j = {n: i for i, n in enumerate(JOINT_NAMES)}
     q[1, 7 + j["left_shoulder_roll_joint"]] = -1.2  # the arm swung into the chest
     q[1, 7 + j["left_shoulder_yaw_joint"]] = 0.0
     q[1, 7 + j["left_elbow_joint"]] = 0.0
@@ -250,9 +323,9 @@ def test_self_collision_frames_counts_an_arm_through_the_torso(robot):
     assert frames.tolist() == [1]
 
 
-def test_positions_file_gives_the_same_result_as_the_bvh(robot, generic, tmp_path):
+def test_positions_file_gives_the_same_result_as_the_bvh_positions(robot, generic, tmp_path):
     q = _procedural(robot, "walk", 2.0)
-    h = _human_from_g1(robot, q, 30.0)
+    h = _positions_only(_human_from_g1(robot, q, 30.0))
     np.savez(tmp_path / "p.npz", positions=h.positions, joint_names=np.array(h.names), fps=np.array(30.0))
     h2 = read_human(tmp_path / "p.npz", "positions")
     np.testing.assert_allclose(h2.positions, h.positions)
@@ -389,10 +462,13 @@ def test_readme_worked_example_map_retargets_its_skeleton(robot, tmp_path):
                   f"{side}_ankle_roll_link": f"{s}Ankle"}
     q = _procedural(robot, "walk")
     bvh = g1_to_bvh(robot, q, 30.0, names=names, proportions=HUMAN, toe_name="Ankle_end")
-    h = HumanMotion("mb", 30.0, list(bvh.skeleton.names), to_robot_frame(bvh.forward_kinematics()[0], 0.01, "y"))
-    res = retarget_clip(h, Retargeter(robot, jm), CleanupConfig(), GateConfig())
-    assert res.rejected is None, res.rejected
-    assert np.abs(res.clip.dof_pos - q[:, 7:]).mean() <= 0.05
+    h = bvh_to_human(bvh, "mb", unit_scale=0.01, up_axis="y")
+    rt = Retargeter(robot, jm)
+    for human in (h, _positions_only(h)):  # the rotation frames, and their position-only fallback
+        res = retarget_clip(human, rt, CleanupConfig(), GateConfig())
+        assert res.rejected is None, res.rejected
+        assert np.abs(res.clip.dof_pos - q[:, 7:]).mean() <= 0.05
+    assert {"left_wrist_yaw_link", "right_ankle_roll_link"} <= set(rt.rest_offsets(h))
 
 
 def test_duplicate_joint_names_are_refused():

@@ -69,6 +69,18 @@ class BVH:
         """World joint positions (T, J, 3) and rotations (T, J, 3, 3), in file units and axes."""
         return forward_kinematics(self.skeleton, self.values)
 
+    def rest_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World joint positions (J, 3) and rotations (J, 3, 3) of the rest pose: every rotation channel zero,
+        a non-root joint's position channels at its OFFSET, the root at the origin."""
+        sk, values, col = self.skeleton, np.zeros((1, self.skeleton.num_channels)), 0
+        for j, chans in enumerate(sk.channels):
+            for ch in chans:
+                if ch.endswith("position") and sk.parents[j] >= 0:
+                    values[0, col] = sk.offsets[j][_AXIS[ch[0]]]
+                col += 1
+        pos, rot = forward_kinematics(sk, values)
+        return pos[0], rot[0]
+
 
 def axis_rotation(axis: int, deg: np.ndarray) -> np.ndarray:
     """Rotation matrices (T, 3, 3) about a coordinate axis (0 = X, 1 = Y, 2 = Z) by ``deg`` degrees."""

@@ -1,13 +1,15 @@
-"""Human motion as retargeting input: named world joint positions (T, J, 3) in metres, z up.
+"""Human motion as retargeting input: named world joint positions (T, J, 3) in metres, z up, and — from a
+BVH file — each joint's world rotation (T, J, 3, 3) with the skeleton's rest pose (every channel zero).
 
 Two readers feed it: BVH files (:mod:`phygile.retarget.bvh`, FK of the hierarchy) and arrays of world joint
-positions, e.g. from a video pose estimator:
+positions, e.g. from a video pose estimator (positions only: no rotations, no rest pose):
 
 * ``.npz`` with ``positions`` (T, J, 3), ``joint_names`` (J,) and optionally ``fps``;
 * ``.npy`` (T, J, 3) with a sidecar ``<stem>.json`` holding ``{"joint_names": [...], "fps": 30}``.
 
 :func:`to_robot_frame` applies the source's unit scale and up axis (``y`` up is turned to ``z`` up by a
-+90° rotation about x: (x, y, z) → (x, −z, y)). Namespaces such as ``mixamorig:`` are stripped from joint
++90° rotation about x: (x, y, z) → (x, −z, y)); :func:`rotations_to_robot_frame` turns the world rotations
+with it (a joint's own axes stay the file's: only the world side of each rotation changes). Namespaces such as ``mixamorig:`` are stripped from joint
 names so one joint map serves several exports.
 """
 
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from phygile.data.errors import FormatError
-from phygile.retarget.bvh import read_bvh
+from phygile.retarget.bvh import BVH, read_bvh
 
 HUMAN_FORMATS = ("bvh", "positions")
 
@@ -34,6 +36,9 @@ class HumanMotion:
     names: list[str]
     positions: np.ndarray  # (T, J, 3) m, z up
     source: str = ""
+    rotations: np.ndarray | None = None  # (T, J, 3, 3) joint axes -> world (z up); BVH only
+    rest_positions: np.ndarray | None = None  # (J, 3) m, z up: the skeleton with every channel zero; BVH only
+    rest_rotations: np.ndarray | None = None  # (J, 3, 3) the same pose's world rotations; BVH only
 
     @property
     def num_frames(self) -> int:
@@ -42,20 +47,36 @@ class HumanMotion:
     def joint(self, name: str) -> np.ndarray:
         return self.positions[:, self.names.index(name)]
 
+    @property
+    def has_rotations(self) -> bool:
+        return self.rotations is not None and self.rest_positions is not None and self.rest_rotations is not None
+
 
 def strip_namespace(name: str) -> str:
     """'mixamorig:LeftArm' → 'LeftArm'."""
     return name.rsplit(":", 1)[-1]
 
 
+#: file axes -> z-up axes, per up axis: y up is +90° about x, (x, y, z) -> (x, -z, y)
+UP_AXES = {"z": np.eye(3), "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])}
+
+
+def _up(up_axis: str) -> np.ndarray:
+    if up_axis not in UP_AXES:
+        raise ValueError(f"up_axis must be 'y' or 'z', got {up_axis!r}")
+    return UP_AXES[up_axis]
+
+
 def to_robot_frame(positions: np.ndarray, unit_scale: float, up_axis: str) -> np.ndarray:
     """Positions in metres with z up (module docstring)."""
+    _up(up_axis)
     p = np.asarray(positions, dtype=np.float64) * unit_scale
-    if up_axis == "z":
-        return p
-    if up_axis == "y":
-        return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
-    raise ValueError(f"up_axis must be 'y' or 'z', got {up_axis!r}")
+    return p if up_axis == "z" else np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+
+
+def rotations_to_robot_frame(rotations: np.ndarray, up_axis: str) -> np.ndarray:
+    """World rotations (…, 3, 3) of joints in file axes → z-up world axes (the joint's own axes unchanged)."""
+    return _up(up_axis) @ np.asarray(rotations, dtype=np.float64)
 
 
 def _names(path: Path, raw: list, where: str, j: int) -> list[str]:
@@ -125,12 +146,20 @@ def read_human(path: str | os.PathLike[str], fmt: str = "auto", fps: float | Non
     if fmt == "auto":
         fmt = "bvh" if p.suffix.lower() == ".bvh" else "positions"
     if fmt == "bvh":
-        bvh = read_bvh(p)
-        pos, _ = bvh.forward_kinematics()
-        names = [strip_namespace(n) for n in bvh.skeleton.names]
-        rate = fps if fps is not None else bvh.fps
-    elif fmt == "positions":
+        return bvh_to_human(read_bvh(p), p.stem, str(p), fps, unit_scale, up_axis)
+    if fmt == "positions":
         names, pos, rate = read_positions(p, fps)
-    else:
-        raise ValueError(f"unknown human motion format {fmt!r} (known: {', '.join(HUMAN_FORMATS)})")
-    return HumanMotion(p.stem, float(rate), names, to_robot_frame(pos, unit_scale, up_axis), str(p))
+        return HumanMotion(p.stem, float(rate), names, to_robot_frame(pos, unit_scale, up_axis), str(p))
+    raise ValueError(f"unknown human motion format {fmt!r} (known: {', '.join(HUMAN_FORMATS)})")
+
+
+def bvh_to_human(bvh: BVH, clip_id: str, source: str = "", fps: float | None = None, unit_scale: float = 1.0,
+                 up_axis: str = "z") -> HumanMotion:
+    """A parsed BVH as :class:`HumanMotion`: FK positions and rotations of every frame, and the rest pose."""
+    pos, rot = bvh.forward_kinematics()
+    rest_pos, rest_rot = bvh.rest_pose()
+    return HumanMotion(clip_id, float(fps if fps is not None else bvh.fps), [strip_namespace(n) for n in bvh.skeleton.names],
+                       to_robot_frame(pos, unit_scale, up_axis), source,
+                       rotations=rotations_to_robot_frame(rot, up_axis),
+                       rest_positions=to_robot_frame(rest_pos, unit_scale, up_axis),
+                       rest_rotations=rotations_to_robot_frame(rest_rot, up_axis))

@@ -8,12 +8,22 @@ A map (``phygile/retarget/maps/<name>.yaml``, or any path) has:
   lowest of them;
 * ``bodies``: ``<G1 body or site>: {joint, position, orientation, frame}``. ``position`` / ``orientation`` are
   the task costs (0 = correspondence only, used by frames and the scale). An orientation target needs a
-  ``frame`` built from joint positions, so every skeleton (and position-only input) is treated alike:
+  ``frame``; the first two kinds are built from joint positions, so every skeleton (and position-only input)
+  is treated alike:
   - lateral ``{left: A, right: B, up_from: C, up_to: D}``: y along A − B, z along D − C made orthogonal,
     x = y × z; ``mid`` stands for the midpoint of A and B. Calibrated once: the same frame built from the
     G1's corresponding bodies in its default pose gives the constant offset to the body's own frame;
   - heading ``{forward: [A, B]}``: x along the horizontal part of B − A, z up (a flat foot), no calibration
-    (A and B need not be mapped: e.g. ankle → toe, the G1 has no toe body).
+    (A and B need not be mapped: e.g. ankle → toe, the G1 has no toe body);
+  - ``frame: rotation``: the joint's own world rotation from the file (BVH), for what positions do not
+    observe (a hand's roll about the forearm: the hand End Site lies on that axis; the upper arm's twist
+    when the elbow is straight). Calibrated per skeleton on its rest pose (every channel zero): the G1 is
+    solved onto the rest pose's positions from its zero pose, and the constant offset is the one that maps
+    the joint's rest rotation onto the body's rotation there, so the rest pose's twist becomes the G1's
+    zero (e.g. zero wrist roll). Input without rotations (a positions file) drops this orientation task
+    and keeps the body's position task;
+  - ``rotation: true`` inside a lateral or heading frame: the file's rotation where it has one (as
+    above), this frame otherwise (e.g. a foot: its roll and pitch from a BVH, flat from positions).
 * ``optional: true`` on a body: skipped for a skeleton that lacks its joint (e.g. a hand End Site).
 
 Every problem names the file and the key.
@@ -37,8 +47,9 @@ _LATERAL = {"left", "right", "up_from", "up_to"}
 
 @dataclass(frozen=True)
 class Frame:
-    kind: str  # 'lateral' or 'heading'
-    joints: tuple[str, ...]  # lateral: (left, right, up_from, up_to); heading: (from, to)
+    kind: str  # 'lateral', 'heading' or 'rotation'
+    joints: tuple[str, ...]  # lateral: (left, right, up_from, up_to); heading: (from, to); rotation: (joint,)
+    rotation: bool = False  # the file's joint rotation where it has one (always for kind 'rotation')
 
 
 @dataclass(frozen=True)
@@ -108,19 +119,25 @@ def _chain(path: Path, where: str, v: Any, n: int | None = None) -> tuple[str, .
     return tuple(v)
 
 
-def _frame(path: Path, where: str, v: Any) -> Frame:
+def _frame(path: Path, where: str, v: Any, joint: str) -> Frame:
+    if v == "rotation":
+        return Frame("rotation", (joint,), rotation=True)
     if not isinstance(v, dict):
-        raise FormatError(path, f"key '{where}'", f"must be a mapping, got {v!r}")
+        raise FormatError(path, f"key '{where}'", f"must be 'rotation' or a mapping, got {v!r}")
+    v = dict(v)
+    rot = v.pop("rotation", False)
+    if not isinstance(rot, bool):
+        raise FormatError(path, f"key '{where}.rotation'", f"must be true or false, got {rot!r}")
     if set(v) == {"forward"}:
-        return Frame("heading", _chain(path, f"{where}.forward", v["forward"], 2))
+        return Frame("heading", _chain(path, f"{where}.forward", v["forward"], 2), rot)
     if set(v) == _LATERAL:
         for k in sorted(_LATERAL):
             if not isinstance(v[k], str):
                 raise FormatError(path, f"key '{where}.{k}'", f"must be a joint name, got {v[k]!r}")
         if "mid" in (v["left"], v["right"]):
             raise FormatError(path, f"key '{where}'", "'mid' may only stand in up_from / up_to")
-        return Frame("lateral", (v["left"], v["right"], v["up_from"], v["up_to"]))
-    raise FormatError(path, f"key '{where}'", f"needs either 'forward' or all of {sorted(_LATERAL)}, got {sorted(v)}")
+        return Frame("lateral", (v["left"], v["right"], v["up_from"], v["up_to"]), rot)
+    raise FormatError(path, f"key '{where}'", f"needs 'rotation', 'forward' or all of {sorted(_LATERAL)}, got {sorted(v)}")
 
 
 def load_joint_map(name_or_path: str | os.PathLike[str]) -> JointMap:
@@ -151,7 +168,7 @@ def load_joint_map(name_or_path: str | os.PathLike[str]) -> JointMap:
             raise FormatError(path, f"key '{where}'", "must be a mapping with at least 'joint'")
         if bad := set(spec) - _BODY_KEYS:
             raise FormatError(path, f"key '{where}.{sorted(bad)[0]}'", f"unknown key (known: {', '.join(sorted(_BODY_KEYS))})")
-        frame = _frame(path, f"{where}.frame", spec["frame"]) if "frame" in spec else None
+        frame = _frame(path, f"{where}.frame", spec["frame"], str(spec["joint"])) if "frame" in spec else None
         ori = _num(path, f"{where}.orientation", spec.get("orientation", 0.0))
         if ori > 0 and frame is None:
             raise FormatError(path, f"key '{where}'", "an orientation cost needs a 'frame' to build its target from")

@@ -9,7 +9,8 @@ Per clip (:meth:`Retargeter.solve`):
    where the map gives an orientation cost, the orientation of its ``frame`` (see
    :mod:`phygile.retarget.joint_map`): lateral frames calibrated once against the same frame on the G1
    in its default pose, heading frames flat with x forward. Heading alignment follows from the pelvis
-   frame: the robot faces where the human's hips face.
+   frame: the robot faces where the human's hips face. A ``rotation`` frame takes the file's joint
+   rotation times a constant found on the skeleton's rest pose (:meth:`Retargeter.rest_offsets`).
 3. **Solve**: mink ``solve_ik`` (QP by DAQP) with one ``FrameTask`` per mapped body, a low-cost
    ``PostureTask`` towards the default pose (keeps unobserved joints, e.g. wrist roll, at rest), and as
    constraints the joint limits (``ConfigurationLimit``), joint velocity limits (``VelocityLimit``, also
@@ -23,6 +24,7 @@ Everything after the solve (floor, stance feet, quality) is :mod:`phygile.retarg
 from __future__ import annotations
 
 import itertools
+import logging
 import time
 from dataclasses import dataclass
 
@@ -31,14 +33,21 @@ import numpy as np
 
 from phygile.core.params import bounded, from_params
 from phygile.retarget.human import HumanMotion
-from phygile.retarget.joint_map import Frame, JointMap, check_against_robot
+from phygile.retarget.joint_map import BodyTask, Frame, JointMap, check_against_robot
 from phygile.robot.g1 import G1, JOINT_NAMES
 from phygile.robot.kinematics import forward_kinematics
+
+log = logging.getLogger(__name__)
 
 #: body groups whose geoms avoid each other (names without the side prefix where a side applies)
 ARM_BODIES = ("shoulder_yaw_link", "elbow_link", "wrist_roll_link", "wrist_pitch_link", "wrist_yaw_link")
 LEG_BODIES = ("hip_yaw_link", "knee_link", "ankle_pitch_link", "ankle_roll_link")
 TORSO_BODIES = ("pelvis", "torso_link")
+#: QP iterations of the rest-pose solve (:meth:`Retargeter.rest_offsets`: from the zero pose, posture towards it)
+REST_ITERATIONS = 400
+#: m, mean keypoint error of the rest-pose solve above which the file's rotations are not used (a rest pose
+#: the G1 cannot take, e.g. a skeleton whose zero channels are not a standing pose)
+REST_MAX_ERROR = 0.03
 
 
 @dataclass
@@ -137,6 +146,7 @@ class Retargeter:
         check_against_robot(jmap, m)
         self.model = m
         self.default_qpos = np.concatenate([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], robot.default_dof])
+        self.zero_qpos = np.concatenate([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], np.zeros(len(robot.default_dof))])
         self.frame_type = {b.body: ("site" if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, b.body) >= 0 else "body")
                            for b in jmap.bodies}
         self.active = [b for b in jmap.bodies if b.position > 0 or b.orientation > 0]
@@ -154,7 +164,9 @@ class Retargeter:
                 collision_detection_distance=self.cfg.collision_detection))
         self.g1_points = self._default_points()
         self.g1_leg = self._leg_length({j: p[None] for j, p in self.g1_points.items()})[0]
-        self.offsets = {b.body: self._calibrate(b) for b in self.active if b.orientation > 0}
+        self.offsets = {b.body: self._calibrate(b) for b in self.active
+                        if b.orientation > 0 and b.frame.kind != "rotation"}  # file rotations: rest_offsets
+        self._rest_cache: dict[tuple, dict[str, np.ndarray]] = {}
 
     # -- set-up ---------------------------------------------------------------------------------
     def _geoms(self, bodies: list[str]) -> list[int]:
@@ -224,8 +236,14 @@ class Retargeter:
                 pts[b.joint] = human.joint(b.joint) * scale if b.joint in human.names else np.zeros((human.num_frames, 3))
         pos = np.stack([pts[b.joint] for b in self.active], axis=1)
         rot = np.broadcast_to(np.eye(3), (human.num_frames, len(self.active), 3, 3)).copy()
+        rest_offsets = self.rest_offsets(human)
         for k, b in enumerate(self.active):
             if b.orientation <= 0:
+                continue
+            if b.body in rest_offsets:  # the file's joint rotation (module docstring of joint_map)
+                rot[:, k] = human.rotations[:, human.names.index(b.joint)] @ rest_offsets[b.body]
+                continue
+            if b.frame.kind == "rotation":  # a positions file: no target, the task is dropped (_unobserved)
                 continue
             rest = None
             if b.frame.kind == "heading" and stance is not None:
@@ -249,50 +267,118 @@ class Retargeter:
 
     def solve(self, human: HumanMotion, stance: np.ndarray | None = None, scale: float | None = None) -> Solved:
         """IK of every frame; ``stance`` (T, 2) calibrates the foot pitch (see :meth:`targets`)."""
-        mink = self.mink
         scale = self.scale_of(human) if scale is None else scale
         pos, rot = self.targets(human, scale, stance)
-        t_frames = human.num_frames
-        dt = 1.0 / human.fps
-        conf = mink.Configuration(self.model)
-        q0 = self.default_qpos.copy()
-        pelvis = next((k for k, b in enumerate(self.active) if b.body == "pelvis"), None)
-        if pelvis is not None:
-            q0[:3] = pos[0, pelvis]
-            q0[3:7] = _mat_to_quat(rot[0, pelvis]) if self.active[pelvis].orientation > 0 else q0[3:7]
-        conf.update(q0)
         skipped = [k for k, b in enumerate(self.active) if b.optional and b.joint not in human.names]
-        for k in skipped:
-            self.tasks[k].set_position_cost(0.0)
-        out = np.empty((t_frames, self.model.nq))
-        vmax_step = self.cfg.max_joint_velocity * dt
-        total_iters = 0
         t0 = time.perf_counter()
-        for t in range(t_frames):
-            for k, task in enumerate(self.tasks):
-                task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot[t, k]), pos[t, k]))
-            prev = conf.q.copy()
-            limits = self.limits if t == 0 else [*self.limits, self.velocity_limit]
-            for _ in range(self.cfg.first_frame_iterations if t == 0 else self.cfg.iterations):
-                v = mink.solve_ik(conf, [*self.tasks, self.posture], dt, solver="daqp",
-                                  damping=self.cfg.damping, limits=limits)
-                conf.integrate_inplace(v, dt)
-                total_iters += 1
-                if np.abs(v).max() * dt < self.cfg.converged_step:
-                    break
-            q = conf.q.copy()
-            if t > 0:  # the velocity limit, exactly, on the frame's step
-                q[7:] = np.clip(q[7:], prev[7:] - vmax_step, prev[7:] + vmax_step)
-            q[7:] = np.clip(q[7:], self.robot.joint_limits[:, 0], self.robot.joint_limits[:, 1])
-            q[3:7] /= np.linalg.norm(q[3:7])
-            conf.update(q)
-            out[t] = q
+        out, total_iters = self._solve_frames(pos, rot, 1.0 / human.fps, skipped, self._unobserved(human))
         seconds = time.perf_counter() - t0
-        for k in skipped:
-            self.tasks[k].set_position_cost(self.active[k].position)
         err = self.keypoint_error(out, pos)
         err[:, skipped] = np.nan
         return Solved(out, scale, pos, err, seconds, total_iters)
+
+    def _unobserved(self, human: HumanMotion) -> list[int]:
+        """Active tasks whose orientation the input does not carry (rotation frames of a positions file)."""
+        offsets = self.rest_offsets(human)
+        return [k for k, b in enumerate(self.active)
+                if b.orientation > 0 and b.frame.kind == "rotation" and b.body not in offsets]
+
+    @staticmethod
+    def _from_file(b: BodyTask, human: HumanMotion) -> bool:
+        """Whether body task ``b`` takes its orientation target from the file's joint rotation."""
+        return b.orientation > 0 and b.frame.rotation and human.has_rotations
+
+    def _solve_frames(self, pos: np.ndarray, rot: np.ndarray, dt: float, no_position: list[int],
+                      no_orientation: list[int], first_iterations: int | None = None,
+                      converged_step: float | None = None, start: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """qpos (T, nq) of the warm-started IK of every frame's targets, and the QP iterations it took; the tasks
+        in ``no_position`` / ``no_orientation`` have that cost set to 0 for this call."""
+        mink = self.mink
+        conf = mink.Configuration(self.model)
+        q0 = (self.default_qpos if start is None else start).copy()
+        pelvis = next((k for k, b in enumerate(self.active) if b.body == "pelvis"), None)
+        if pelvis is not None:
+            q0[:3] = pos[0, pelvis]
+            if self.active[pelvis].orientation > 0 and pelvis not in no_orientation:
+                q0[3:7] = _mat_to_quat(rot[0, pelvis])
+        conf.update(q0)
+        for k in no_position:
+            self.tasks[k].set_position_cost(0.0)
+        for k in no_orientation:
+            self.tasks[k].set_orientation_cost(0.0)
+        out = np.empty((pos.shape[0], self.model.nq))
+        vmax_step = self.cfg.max_joint_velocity * dt
+        total_iters = 0
+        try:
+            for t in range(pos.shape[0]):
+                for k, task in enumerate(self.tasks):
+                    task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot[t, k]), pos[t, k]))
+                prev = conf.q.copy()
+                limits = self.limits if t == 0 else [*self.limits, self.velocity_limit]
+                first = self.cfg.first_frame_iterations if first_iterations is None else first_iterations
+                for _ in range(first if t == 0 else self.cfg.iterations):
+                    v = mink.solve_ik(conf, [*self.tasks, self.posture], dt, solver="daqp",
+                                      damping=self.cfg.damping, limits=limits)
+                    conf.integrate_inplace(v, dt)
+                    total_iters += 1
+                    if np.abs(v).max() * dt < (self.cfg.converged_step if converged_step is None else converged_step):
+                        break
+                q = conf.q.copy()
+                if t > 0:  # the velocity limit, exactly, on the frame's step
+                    q[7:] = np.clip(q[7:], prev[7:] - vmax_step, prev[7:] + vmax_step)
+                q[7:] = np.clip(q[7:], self.robot.joint_limits[:, 0], self.robot.joint_limits[:, 1])
+                q[3:7] /= np.linalg.norm(q[3:7])
+                conf.update(q)
+                out[t] = q
+        finally:
+            for k in no_position:
+                self.tasks[k].set_position_cost(self.active[k].position)
+            for k in no_orientation:
+                self.tasks[k].set_orientation_cost(self.active[k].orientation)
+        return out, total_iters
+
+    def rest_offsets(self, human: HumanMotion) -> dict[str, np.ndarray]:
+        """Per body whose orientation target is the file's joint rotation, the constant C with body rotation =
+        joint rotation · C, from the skeleton's rest pose (:mod:`phygile.retarget.joint_map`): the G1 solved
+        onto the rest positions from its zero pose (the file-rotation tasks off or on their position frames),
+        C = R_joint,restᵀ · R_body(solution). Empty without such bodies, without rotations in the input, or
+        when the rest pose is out of the G1's reach (:data:`REST_MAX_ERROR`; warned)."""
+        bodies = [b for b in self.active if self._from_file(b, human)]
+        if not bodies:
+            return {}
+        key = (tuple(human.names), human.rest_positions.tobytes(), human.rest_rotations.tobytes())
+        if key in self._rest_cache:  # one rest-pose solve per skeleton
+            return self._rest_cache[key]
+        rest = HumanMotion(human.clip_id, human.fps, human.names, human.rest_positions[None], human.source)
+        # the rest pose's own leg scale: the clip's (a median over poses) can leave a straight rest leg a few mm
+        # short of its target, which the solver then "reaches" by tipping the ankle
+        pos, rot = self.targets(rest, self.scale_of(rest))
+        skipped = [k for k, b in enumerate(self.active) if b.optional and b.joint not in human.names]
+        self.posture.set_target(self.zero_qpos)  # the neutral of every joint (a twist no position observes: 0)
+        try:
+            q, _ = self._solve_frames(pos, rot, 1.0 / human.fps, skipped, self._unobserved(rest),
+                                      first_iterations=REST_ITERATIONS, converged_step=0.0, start=self.zero_qpos)
+            e = self.keypoint_error(q, pos)
+            e[:, skipped] = np.nan
+            err = float(np.nanmean(e))
+        except self.mink.exceptions.NoSolutionFound:  # e.g. a rest pose with the arms through the torso
+            err = float("inf")
+        finally:
+            self.posture.set_target(self.default_qpos)
+        out: dict[str, np.ndarray] = {}
+        self._rest_cache[key] = out
+        if err > REST_MAX_ERROR:
+            log.warning("%s: the skeleton's rest pose (every channel zero) is %.0f mm off the G1's reach (no QP solution: "
+                        "inf); its joint "
+                        "rotations are not used (orientation from positions only)", human.source or human.clip_id,
+                        1000 * err)
+            return out
+        kin = forward_kinematics(self.robot, q)
+        for b in bodies:
+            r = (kin.site_xmat[0, self.model.site(b.body).id] if self.frame_type[b.body] == "site"
+                 else kin.xmat[0, self.model.body(b.body).id]).reshape(3, 3)
+            out[b.body] = human.rest_rotations[human.names.index(b.joint)].T @ r
+        return out
 
     def keypoint_error(self, qpos: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """(T, B) distance of each active position task's body to its target (inactive ones NaN)."""

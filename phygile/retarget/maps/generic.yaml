@@ -27,19 +27,19 @@ bodies:
     joint: LeftFoot
     position: 1.5
     orientation: 0.3
-    frame: {forward: [LeftFoot, LeftToeBase]}
+    frame: {forward: [LeftFoot, LeftToeBase], rotation: true}   # BVH: the foot's own rotation
   right_ankle_roll_link:
     joint: RightFoot
     position: 1.5
     orientation: 0.3
-    frame: {forward: [RightFoot, RightToeBase]}
+    frame: {forward: [RightFoot, RightToeBase], rotation: true}   # BVH: the foot's own rotation
   left_shoulder_pitch_link: {joint: LeftShoulder}   # correspondence only (the torso frame)
   right_shoulder_pitch_link: {joint: RightShoulder}
   left_shoulder_roll_link: {joint: LeftArm, position: 0.3}
   right_shoulder_roll_link: {joint: RightArm, position: 0.3}
-  left_elbow_link: {joint: LeftForeArm, position: 1.0}
-  right_elbow_link: {joint: RightForeArm, position: 1.0}
-  left_wrist_yaw_link: {joint: LeftHand, position: 1.0}
-  right_wrist_yaw_link: {joint: RightHand, position: 1.0}
+  left_elbow_link: {joint: LeftForeArm, position: 1.0, orientation: 0.5, frame: rotation}
+  right_elbow_link: {joint: RightForeArm, position: 1.0, orientation: 0.5, frame: rotation}
+  left_wrist_yaw_link: {joint: LeftHand, position: 1.0, orientation: 0.5, frame: rotation}
+  right_wrist_yaw_link: {joint: RightHand, position: 1.0, orientation: 0.5, frame: rotation}
   left_palm: {joint: LeftHand_end, position: 0.5, optional: true}    # a hand End Site, where the file has one
   right_palm: {joint: RightHand_end, position: 0.5, optional: true}
