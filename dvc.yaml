@@ -224,6 +224,7 @@ stages:
         - phygile/gen/config.py
         - phygile/gen/data.py
         - phygile/gen/denoiser.py
+        - phygile/gen/dropout.py
         - phygile/gen/sampler.py
         - phygile/gen/schedule.py
         - phygile/gen/sides.py

@@ -131,7 +131,7 @@ tags:
     max_fallback_fraction: 0.2     # more fallbacks than this fail the stage
 
 train_diffusion:          # the generator (paper appendix "Motion Generation Module"); CPU-sized here
-  steps: 1400            # about 12.5 min on 2 cores (side accuracy: 800 0.65, 1400 0.86; docs/generator.md)
+  steps: 1300            # about 11 min on 2 cores (1400 until 2026-12-22, cut for the 60 min budget; docs/generator.md)
   batch_size: 32
   lr: 3.0e-4
   weight_decay: 0.0
@@ -193,14 +193,14 @@ evaluator:                # contrastive text-motion evaluator (TMR-style), train
     temperature: 0.1      # symmetric InfoNCE on cosine similarity
 
 eval_generation:
-  seeds: 5                # mean ± std over generation seeds
+  seeds: 3                # mean ± std over generation seeds (5 until 2026-12-22: the 60 min budget)
   steps: 20               # DDIM steps (null = DDPM over all 1000 steps)
   guidance: 2.5           # CFG scale s (paper)
   max_frames: 90
   min_frames: 16
   r_batch: 32
   diversity_pairs: 300
-  mm_texts: 20            # paper protocol: 100 texts x 30 samples
+  mm_texts: 12            # paper protocol: 100 texts x 30 samples (20 until 2026-12-22)
   mm_samples: 10
   batch_size: 64
   threads: 2
@@ -427,7 +427,7 @@ perform:                  # text -> generate-simulate-select (paper, "Physics-Pr
 
 finetune_gmt:             # PPO on prefix-conditioned closed-loop rollouts, generator frozen
   rounds: 2               # 3 until 2026-12-22: cut for the 60 min pipeline budget (docs/finetune.md)
-  iterations: 100         # PPO iterations per round (train_gmt's PPO settings)
+  iterations: 75          # PPO iterations per round (train_gmt's PPO settings; 100 until 2026-12-22)
   prompts: 24             # training captions rolled out per round
   seconds: 3.0
   generated_share: 0.5    # sampling share of the rollout references

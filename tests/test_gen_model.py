@@ -468,3 +468,63 @@ def test_spatial_mask_defaults_are_the_papers() -> None:
     A = torch.tensor([[[0.8, 0.1], [0.2, 0.1], [0.05, 0.4]]])
     torch.testing.assert_close(spatial_mask(A), spatial_mask(A, gamma=24.0, beta=0.25))
     assert float(spatial_mask(A)[0, 1, 0]) == pytest.approx(0.5)  # A = 0.2 = β · max 0.8: on the threshold
+
+
+# --- dropout (phygile.gen.dropout) ----------------------------------------------------------------
+def test_dropout_keep_rate_scale_and_independence() -> None:
+    from phygile.gen.dropout import LANES, Dropout, dropout, keep_mask
+
+    torch.manual_seed(0)
+    n = 1 << 20
+    for p in (0.1, 0.5, 0.9):
+        keep = keep_mask((n,), p, torch.device("cpu"))
+        q = round(p * LANES) / LANES
+        assert abs(float(keep.float().mean()) - (1 - q)) < 5 * math.sqrt(q * (1 - q) / n)
+        # the four lanes of one 64-bit draw are independent: neighbours agree as often as chance says
+        k = keep.view(-1, 4).float()
+        for a, b in ((0, 1), (1, 2), (2, 3), (0, 3)):
+            both = float((k[:, a] * k[:, b]).mean())
+            assert abs(both - (1 - q) ** 2) < 0.01
+    x = torch.full((1 << 18,), 3.0)
+    y = dropout(x, 0.1)
+    values = torch.unique(y).tolist()
+    assert len(values) == 2 and values[0] == 0.0
+    assert values[1] == pytest.approx(3.0 / (1 - round(0.1 * LANES) / LANES), rel=1e-6)
+    assert float(y.mean()) == pytest.approx(3.0, rel=0.01)  # the expectation is the identity
+    # odd sizes, not a multiple of the four lanes
+    assert dropout(torch.ones(3, 5, 7), 0.3).shape == (3, 5, 7)
+    # identity in eval mode / at p = 0, zeros at p = 1
+    m = Dropout(0.1).eval()
+    assert m(x) is x and dropout(x, 0.0) is x and bool((dropout(x, 1.0) == 0).all())
+    with pytest.raises(ValueError, match="dropout probability"):
+        Dropout(1.5)
+
+
+def test_dropout_repeatable_and_gradient_is_the_mask() -> None:
+    from phygile.gen.dropout import LANES, dropout
+
+    torch.manual_seed(3)
+    a = dropout(torch.ones(1000), 0.25)
+    torch.manual_seed(3)
+    b = dropout(torch.ones(1000), 0.25)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, dropout(torch.ones(1000), 0.25))  # the next draw differs
+    x = torch.randn(500, requires_grad=True)
+    y = dropout(x, 0.25)
+    y.sum().backward()
+    scale = 1.0 / (1.0 - round(0.25 * LANES) / LANES)
+    torch.testing.assert_close(x.grad, (y != 0).float() * scale)
+    torch.testing.assert_close(y, x.detach() * (y != 0) * scale)
+
+
+def test_training_self_attention_matches_sdpa_when_nothing_is_dropped() -> None:
+    """The explicit attention of the training path is the eval path's SDPA (p below 2^-17 drops nothing)."""
+    torch.manual_seed(0)
+    layer = randomize(Denoiser(tiny_cfg(dropout=1e-6))).layers[0]
+    x = torch.randn(2, 9, 32)
+    fm = torch.arange(9)[None] < torch.tensor([9, 5])[:, None]
+    layer.train()
+    y_train = layer.self_attn(x, fm)
+    layer.eval()
+    y_eval = layer.self_attn(x, fm)
+    torch.testing.assert_close(y_train, y_eval, rtol=1e-5, atol=1e-6)

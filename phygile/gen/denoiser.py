@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from phygile.gen.config import GenConfig
+from phygile.gen.dropout import Dropout, dropout
 from phygile.gen.schedule import timestep_embedding
 from phygile.gen.tpmoe import TPMoE
 
@@ -52,7 +53,7 @@ class DecoderLayer(nn.Module):
         self.ca_kv = nn.Linear(d, 2 * d)
         self.ca_out = nn.Linear(d, d)
         self.ffn = nn.Sequential(
-            nn.Linear(d, cfg.ffn_dim), nn.GELU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, d)
+            nn.Linear(d, cfg.ffn_dim), nn.GELU(), Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, d)
         )
         self.moe = (
             TPMoE(
@@ -68,7 +69,7 @@ class DecoderLayer(nn.Module):
             if cfg.moe_enabled
             else None
         )
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = Dropout(cfg.dropout)
 
     def _heads(self, x: torch.Tensor) -> torch.Tensor:  # (B, L, d) → (B, H, L, d_h)
         B, L, _ = x.shape
@@ -80,8 +81,13 @@ class DecoderLayer(nn.Module):
 
     def self_attn(self, x: torch.Tensor, frame_mask: torch.Tensor) -> torch.Tensor:
         q, k, v = (self._heads(z) for z in self.qkv(x).chunk(3, dim=-1))
-        p = self.dropout_p if self.training else 0.0
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=frame_mask[:, None, None, :], dropout_p=p)
+        key_mask = frame_mask[:, None, None, :]
+        if self.training and self.dropout_p > 0:  # explicit, for the cheaper dropout of the weights
+            scores = (q @ k.transpose(-2, -1)) / math.sqrt(self.d // self.heads)
+            probs = scores.masked_fill(~key_mask, float("-inf")).softmax(dim=-1)
+            y = dropout(probs, self.dropout_p) @ v
+        else:
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=key_mask)
         return self.sa_out(self._merge(y))
 
     def cross_attn(
@@ -92,7 +98,7 @@ class DecoderLayer(nn.Module):
         k, v = (self._heads(z) for z in self.ca_kv(memory).chunk(2, dim=-1))
         scores = (q @ k.transpose(-2, -1)) / math.sqrt(self.d // self.heads)
         probs = scores.masked_fill(~memory_mask[:, None, None, :], float("-inf")).softmax(dim=-1)  # (B, H, T, 1+N)
-        y = F.dropout(probs, self.dropout_p, self.training) @ v
+        y = dropout(probs, self.dropout_p, self.training) @ v
         return self.ca_out(self._merge(y)), probs.mean(dim=1)
 
     def forward(
@@ -130,7 +136,7 @@ class Denoiser(nn.Module):
         self.in_proj = nn.Linear(cfg.feat_dim, d)
         self.pos = nn.Parameter(torch.randn(cfg.max_frames, d) * 0.02) if cfg.pos_encoding == "learned" else None
         self.t_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
-        self.in_drop = nn.Dropout(cfg.dropout)
+        self.in_drop = Dropout(cfg.dropout)
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.n_layers))
         self.norm_out = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
         self.ada_out = nn.Linear(d, 2 * d)

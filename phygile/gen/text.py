@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from phygile.gen.dropout import Dropout
+
 
 @dataclass
 class TextCond:
@@ -61,7 +63,7 @@ class TextConditioner(nn.Module):
         self.kv = nn.Linear(d_model, 2 * d_model)
         self.out = nn.Linear(d_model, d_model)
         self.norm = nn.LayerNorm(d_model)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(self, token_emb: torch.Tensor, token_mask: torch.Tensor, drop: torch.Tensor | None = None) -> TextCond:
         """token_emb (B, N, enc_dim), token_mask (B, N) bool, drop (B,) bool or None → :class:`TextCond`."""
