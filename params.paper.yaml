@@ -197,6 +197,7 @@ evaluator:                # contrastive text-motion evaluator (TMR-style), train
 
 eval_generation:
   seeds: 5                # mean ± std over generation seeds
+  check_seeds: 5          # seeds of the side-accuracy and action-check prompt sets
   steps: null             # DDPM over all 1000 steps
   guidance: 2.5           # CFG scale s (paper)
   max_frames: 196

@@ -194,6 +194,7 @@ evaluator:                # contrastive text-motion evaluator (TMR-style), train
 
 eval_generation:
   seeds: 3                # mean ± std over generation seeds (5 until 2026-12-22: the 60 min budget)
+  check_seeds: 5          # seeds of the side-accuracy and action-check prompt sets (issue #16)
   steps: 20               # DDIM steps (null = DDPM over all 1000 steps)
   guidance: 2.5           # CFG scale s (paper)
   max_frames: 90

@@ -215,7 +215,7 @@ def test_eval_generation_table(run_dir, tmp_path):
     params["evaluator"].update(steps=4, batch_size=4, warmup_steps=1, min_frames=20, ckpt_every=2, log_every=2,
                                eval_repeats=1, dvclive=False)
     params["evaluator"]["model"].update(d_model=32, n_layers=1, n_heads=2, ff_dim=32, d_emb=16, max_frames=60)
-    params["eval_generation"].update(seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10,
+    params["eval_generation"].update(seeds=2, check_seeds=2, steps=2, max_frames=30, mm_texts=2, mm_samples=2, diversity_pairs=10,
                                      check_frames=16)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     p = ["--params", str(tmp_path / "params.yaml")]

@@ -17,7 +17,7 @@ reported as mean ± std over the seeds; MultiModality (``mm_texts`` captions × 
 **post-processed** (floor-aligned, stance-foot sliding removed: :mod:`phygile.gen.contact`, what
 ``phygile generate`` writes).
 
-Text fidelity, on fixed prompt sets (:mod:`phygile.eval.checks`), ``seeds`` seeds of ``check_frames``
+Text fidelity, on fixed prompt sets (:mod:`phygile.eval.checks`), ``check_seeds`` seeds of ``check_frames``
 frames each: **side accuracy** per effector kind (for a model trained with side canonicalization also with
 it switched off at inference: the ablation row), and the **action checks** (jump flight, squat depth and
 return, walk displacement, turn angle) on the post-processed motion.
@@ -47,7 +47,8 @@ from phygile.robot.g1 import G1
 
 @dataclass
 class EvalGenConfig:
-    seeds: int = bounded(5, ge=1)
+    seeds: int = bounded(5, ge=1)  # the generation table's seeds
+    check_seeds: int = bounded(5, ge=1)  # the side-accuracy and action-check seeds (issue #16: 5)
     steps: int | None = bounded(20, ge=1)  # DDIM steps (null = DDPM over all T)
     guidance: float = bounded(2.5, ge=0)
     max_frames: int = bounded(90, ge=2)
@@ -114,10 +115,10 @@ def mocap_reference(robot: G1, motions: Path, max_frames: int) -> dict[str, dict
 
 def side_accuracy(robot: G1, gen: TextToMotion, cfg: EvalGenConfig, side_canonical: bool | None = None
                   ) -> dict[str, float]:
-    """Share of side prompts (:data:`SIDE_PROMPTS` × ``seeds``) whose named limb/direction wins, per kind."""
+    """Share of side prompts (:data:`SIDE_PROMPTS` × ``check_seeds``) whose named limb/direction wins, per kind."""
     hits: dict[str, list[bool]] = {}
     texts = [p.text for p in SIDE_PROMPTS]
-    for seed in range(cfg.seeds):
+    for seed in range(cfg.check_seeds):
         feats = gen.generate(texts, cfg.check_frames, guidance=cfg.guidance, steps=cfg.steps, seed=20_000 + seed,
                              batch_size=cfg.batch_size, side_canonical=side_canonical)
         for p, f in zip(SIDE_PROMPTS, feats, strict=True):
@@ -129,10 +130,10 @@ def side_accuracy(robot: G1, gen: TextToMotion, cfg: EvalGenConfig, side_canonic
 
 
 def action_checks(robot: G1, gen: TextToMotion, cfg: EvalGenConfig) -> dict[str, dict[str, float]]:
-    """Per action family: pass rate and mean figures over its prompts × ``seeds`` (post-processed motion)."""
+    """Per action family: pass rate and mean figures over its prompts × ``check_seeds`` (post-processed motion)."""
     texts = [t for _, t in ACTION_PROMPTS]
     per: dict[str, list[dict[str, float]]] = {}
-    for seed in range(cfg.seeds):
+    for seed in range(cfg.check_seeds):
         feats = gen.generate(texts, cfg.check_frames, guidance=cfg.guidance, steps=cfg.steps, seed=30_000 + seed,
                              batch_size=cfg.batch_size)
         for (family, _), f in zip(ACTION_PROMPTS, feats, strict=True):
@@ -231,8 +232,9 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
         cells = [c for k, _ in PHYS_COLUMNS for c in (_cell(row.get(k)), _cell(row.get(f"post_{k}")))]
         lines.append(f"| {labels.get(name, name)} | " + " | ".join(cells) + " |")
     sides = result.get("side_accuracy", {})
+    p_seeds = result["protocol"].get("check_seeds", result["protocol"]["seeds"])
     if sides:
-        lines += ["", "Side accuracy (named limb / direction wins; fixed prompt set × seeds):", "",
+        lines += ["", f"Side accuracy (named limb / direction wins; fixed prompt set × {p_seeds} seeds):", "",
                   "| Method | " + " | ".join(SIDE_KINDS) + " |", "|" + "---|" * (len(SIDE_KINDS) + 1)]
         for name, row in sides.items():
             base, _, variant = name.partition("/")
@@ -242,7 +244,7 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
     actions = result.get("action_checks", {})
     if actions:
         fams = sorted({f for f, _, _ in ACTION_COLUMNS}, key=[f for f, _, _ in ACTION_COLUMNS].index)
-        lines += ["", "Action checks (post-processed motion; pass rate, then mean figure):", "",
+        lines += ["", f"Action checks (post-processed motion, {p_seeds} seeds; pass rate, then mean figure):", "",
                   "| Method | " + " | ".join(f"{f} pass" for f in fams) + " | "
                   + " | ".join(c for _, _, c in ACTION_COLUMNS) + " |",
                   "|" + "---|" * (len(fams) + len(ACTION_COLUMNS) + 1)]
