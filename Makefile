@@ -12,7 +12,7 @@ export TRANSFORMERS_OFFLINE := 1
 # the test-only pins of requirements-dev.lock (hypothesis and what it needs); mutmut's are installed by `make mutate`
 TEST_PINS := $(shell sed -n '/^hypothesis==/p; /^sortedcontainers==/p' requirements-dev.lock)
 
-.PHONY: install pipeline test lint bench mutate clean
+.PHONY: install pipeline ablation test lint bench mutate clean
 
 install: $(STAMP)
 
@@ -26,6 +26,10 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 
 pipeline: install
 	dvc repro
+
+# the tracker ablation (five trackers at the pipeline's budget, about 70 min on 2 cores; docs/tracker.md)
+ablation: install
+	dvc repro stages/ablation/dvc.yaml
 
 test: install
 	@set +e; $(PY) -m pytest; rc=$$?; \

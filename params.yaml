@@ -386,6 +386,36 @@ eval_tracking:            # test-split tracking metrics + MCAP rollouts
   nthread: 0
   torch_threads: 1
 
+ablate_gmt:               # the tracker ablation (paper, GMT table; stages/ablation/dvc.yaml, `make ablation`; docs/tracker.md)
+  split: val              # evaluated on val: a design decision (the test split stays for the pipeline's tracker)
+  iterations: null        # every variant's budget, equal samples (null: train_gmt.iterations); 5 x 600: about 70 min on 2 cores
+  variants:               # dotted overrides of train_gmt; every variant sets all five switches
+    gmt:
+      label: GMT (MLP)
+      train_gmt: {curriculum.enabled: false, adaptive_sampling.enabled: false, adaptive_sampling.freeze: false,
+                  actor_class: "rsl_rl.models:MLPModel", post_training.start_iteration: null,
+                  post_training.expert_addition.enabled: false, moe.spare_experts: 0}
+    c:
+      label: "PhyGile-C: + curriculum"
+      train_gmt: {curriculum.enabled: true, adaptive_sampling.enabled: false, adaptive_sampling.freeze: false,
+                  actor_class: "rsl_rl.models:MLPModel", post_training.start_iteration: null,
+                  post_training.expert_addition.enabled: false, moe.spare_experts: 0}
+    cf:
+      label: "PhyGile-CF: + adaptive sampling, freeze-and-drop"
+      train_gmt: {curriculum.enabled: true, adaptive_sampling.enabled: true, adaptive_sampling.freeze: true,
+                  actor_class: "rsl_rl.models:MLPModel", post_training.start_iteration: null,
+                  post_training.expert_addition.enabled: false, moe.spare_experts: 0}
+    cfm:
+      label: "PhyGile-CFM: + MoE (Stage I)"
+      train_gmt: {curriculum.enabled: true, adaptive_sampling.enabled: true, adaptive_sampling.freeze: true,
+                  actor_class: "phygile.gmt.moe:MoEModel", post_training.start_iteration: null,
+                  post_training.expert_addition.enabled: false, moe.spare_experts: 0}
+    phygile:
+      label: "PhyGile: + Stage II, expert addition"
+      train_gmt: {curriculum.enabled: true, adaptive_sampling.enabled: true, adaptive_sampling.freeze: true,
+                  actor_class: "phygile.gmt.moe:MoEModel", post_training.start_iteration: 450,
+                  post_training.expert_addition.enabled: true, moe.spare_experts: 1}
+
 previews:                 # contact sheets metrics/previews/*.png (docs/previews.md); needs headless GL
   prompts:                # generated clips (models/gen/ours), one sheet each
     - a person walks forward

@@ -293,6 +293,7 @@ def check_all_sections(params: dict) -> list[str]:
     from phygile.finetune.tracker import FinetuneGMTConfig
     from phygile.gen.config import GenConfig
     from phygile.gen.train import TrainConfig
+    from phygile.gmt.ablation import AblationConfig, variant_train_params
     from phygile.gmt.config import GMTConfig
     from phygile.gmt.evaluate import TrackingEvalConfig
     from phygile.gmt.train import GMTTrainConfig
@@ -312,6 +313,11 @@ def check_all_sections(params: dict) -> list[str]:
         p.pop("seed", None)
         TrainEvaluatorConfig.from_params(p)
 
+    def ablation(p: dict) -> None:  # every variant's train_gmt, as its stage builds it
+        cfg = AblationConfig.from_params(p)
+        for name in cfg.variants:
+            variant_train_params(section(params, "train_gmt"), cfg, name)
+
     def features(p: dict) -> None:
         p = dict(p)
         p.pop("split", None), p.pop("split_salt", None)
@@ -324,6 +330,7 @@ def check_all_sections(params: dict) -> list[str]:
         "train_diffusion": diffusion, "evaluator": evaluator, "eval_generation": EvalGenConfig.from_params,
         "gmt": GMTConfig.from_params, "domain_rand": DomainRandConfig.from_params,
         "train_gmt": GMTTrainConfig.from_params, "eval_tracking": TrackingEvalConfig.from_params,
+        "ablate_gmt": ablation,
         "previews": PreviewsConfig.from_params, "perform": PerformConfig.from_params,
         "finetune_gmt": FinetuneGMTConfig.from_params, "finetune_gen": FinetuneGenConfig.from_params,
         "evaluate": EvaluateConfig.from_params,

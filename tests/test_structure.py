@@ -63,14 +63,21 @@ def imported_files(script: Path) -> set[str]:
     return files
 
 
+#: the project's pipelines: ``make pipeline``'s and the tracker ablation's (``make ablation``; its stages run in
+#: the project root, ``wdir: ../..``)
+DVC_FILES = ("dvc.yaml", "stages/ablation/dvc.yaml")
+
+
 def stage_deps() -> dict[str, tuple[str, list[str]]]:
-    """stage name → (script, deps) from dvc.yaml (``foreach`` stages once, by their ``do`` block)."""
-    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    """stage name → (script, deps) from the dvc.yaml files (``foreach`` stages once, by their ``do`` block; the
+    ablation's stages as ``ablation:<name>``)."""
     out = {}
-    for name, st in stages.items():
-        body = st.get("do", st)
-        script = body["cmd"].split()[1]
-        out[name] = (script, [str(d) for d in body.get("deps", [])])
+    for dvc_file in DVC_FILES:
+        for name, st in yaml.safe_load((ROOT / dvc_file).read_text())["stages"].items():
+            body = st.get("do", st)
+            script = body["cmd"].split()[1]
+            key = name if dvc_file == "dvc.yaml" else f"ablation:{name}"
+            out[key] = (script, [str(d) for d in body.get("deps", [])])
     return out
 
 
@@ -119,7 +126,7 @@ def test_check_params_covers_every_section(capsys):
 
     for f in ("params.yaml", "params.paper.yaml"):
         assert main(["check-params", str(ROOT / f)]) == 0
-    assert "19 sections OK" in capsys.readouterr().out
+    assert "20 sections OK" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(("edit", "message"), [
@@ -163,21 +170,22 @@ def compact(files: set[str]) -> list[str]:
 
 
 def write_deps() -> None:
-    """Rewrite the ``phygile`` deps of every stage in dvc.yaml (comments and other deps kept)."""
+    """Rewrite the ``phygile`` deps of every stage in the dvc.yaml files (comments and other deps kept)."""
     from ruamel.yaml import YAML
 
     y = YAML()
     y.width = 4096
     y.indent(mapping=2, sequence=4, offset=2)
-    doc = y.load((ROOT / "dvc.yaml").read_text())
-    for st in doc["stages"].values():
-        body = st.get("do", st)
-        script = body["cmd"].split()[1]
-        keep = [d for d in body["deps"] if not str(d).startswith(f"{PACKAGE}/")
-                or ((ROOT / str(d)).is_dir() and not any((ROOT / str(d)).rglob("*.py")))]  # data folders
-        body["deps"] = keep + compact(imported_files(ROOT / script))
-    with open(ROOT / "dvc.yaml", "w") as f:
-        y.dump(doc, f)
+    for dvc_file in DVC_FILES:
+        doc = y.load((ROOT / dvc_file).read_text())
+        for st in doc["stages"].values():
+            body = st.get("do", st)
+            script = body["cmd"].split()[1]
+            keep = [d for d in body["deps"] if not str(d).startswith(f"{PACKAGE}/")
+                    or ((ROOT / str(d)).is_dir() and not any((ROOT / str(d)).rglob("*.py")))]  # data folders
+            body["deps"] = keep + compact(imported_files(ROOT / script))
+        with open(ROOT / dvc_file, "w") as f:
+            y.dump(doc, f)
 
 
 if __name__ == "__main__":

@@ -26,9 +26,8 @@ T = TypeVar("T")
 #: the top-level sections of ``params.yaml`` (one per stage or shared part, see docs/params.md)
 KNOWN_SECTIONS = (
     "robot", "synthesize", "retarget", "ingest", "features", "label", "tags", "train_diffusion", "evaluator",
-    "eval_generation", "gmt", "domain_rand", "train_gmt", "eval_tracking", "previews", "perform", "finetune_gmt",
-    "finetune_gen",
-    "evaluate",
+    "eval_generation", "gmt", "domain_rand", "train_gmt", "eval_tracking", "ablate_gmt", "previews", "perform",
+    "finetune_gmt", "finetune_gen", "evaluate",
 )
 
 

@@ -1,0 +1,65 @@
+"""DVC stage ``ablate_gmt@<variant>`` (stages/ablation/dvc.yaml): one row of the tracker ablation (paper, Table
+"Quantitative evaluation on General Motion Tracking") — ``train_gmt`` with the variant's overrides at the shared
+budget, then ``eval_tracking``'s protocol on ``ablate_gmt.split`` (no MCAP).
+
+Params: ``ablate_gmt``, ``train_gmt``, ``gmt``, ``domain_rand``, ``eval_tracking``, ``robot``. Checkpoints persist
+in ``<out>/checkpoints``: a killed variant resumes from its last one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+
+from phygile.core.distributed import Ranks
+from phygile.core.io import write_json
+from phygile.core.params import load_params, section
+from phygile.gmt.ablation import AblationConfig, variant_train_params
+from phygile.gmt.config import GMTConfig
+from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
+from phygile.gmt.train import train_gmt
+from phygile.robot import G1, G1Config
+from phygile.sim.randomization import DomainRandConfig
+
+#: train_gmt's metrics kept in the variant's file (timings are printed: a resumed run gives the same file)
+TRAIN_KEYS = ("baseline", "trained", "end_iteration", "num_clips", "curriculum", "post_training_from",
+              "expert_addition", "routing", "sampling")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--params", default=None, help="params file (default: $PHYGILE_PARAMS or ./params.yaml)")
+    ap.add_argument("--variant", required=True, help="a key of ablate_gmt.variants")
+    ap.add_argument("--motions", default="data/processed/motions.parquet")
+    ap.add_argument("--difficulty", default="data/processed/difficulty.parquet")
+    ap.add_argument("--features", default="data/processed/features", help="for the train/val/test split")
+    ap.add_argument("--out", required=True, help="the variant's model folder (checkpoints, policy.pt)")
+    ap.add_argument("--live", default=None, help="dvclive folder")
+    ap.add_argument("--metrics", required=True, help="the variant's metrics file")
+    a = ap.parse_args(argv)
+    params = load_params(a.params)
+    abl = AblationConfig.from_params(section(params, "ablate_gmt"))
+    cfg = variant_train_params(section(params, "train_gmt"), abl, a.variant)
+    eval_cfg = replace(TrackingEvalConfig.from_params(section(params, "eval_tracking")), split=abl.split,
+                       mcap_clips=0)
+    gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
+    dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
+    robot = G1(G1Config.from_params(params.get("robot")))
+    train = train_gmt(cfg, gmt_cfg, dr_cfg, robot, a.motions, a.difficulty, a.out, live_dir=a.live,
+                      features_dir=a.features)
+    if not Ranks.from_env().is_main:
+        return 0
+    print(f"ablate_gmt@{a.variant}: trained {train.get('iterations_run')} iterations in "
+          f"{train.get('train_time_s', 0.0) / 60:.1f} min")
+    clips, levels = load_eval_clips(eval_cfg, a.motions, a.difficulty, a.features)
+    result, _, table = evaluate_policy_file(eval_cfg, gmt_cfg, dr_cfg, robot, f"{a.out}/policy.pt", clips, levels)
+    write_json(a.metrics, {"variant": a.variant, "label": abl.variants[a.variant].label,
+                           "overrides": abl.variants[a.variant].train_gmt, "iterations": cfg.iterations,
+                           "tracking": result, "train": {k: train[k] for k in TRAIN_KEYS if k in train}})
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
