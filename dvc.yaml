@@ -784,7 +784,10 @@ stages:
       - phygile/sim/mujoco_backend.py
       - phygile/sim/state.py
       - phygile/sim/warp_backend.py
-      - phygile/viz
+      - phygile/viz/__init__.py
+      - phygile/viz/previews.py
+      - phygile/viz/rollout.py
+      - phygile/viz/sheet.py
     params:
       - previews
       - robot

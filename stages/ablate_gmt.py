@@ -21,6 +21,8 @@ from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_
 from phygile.gmt.train import train_gmt
 from phygile.robot import G1, G1Config
 from phygile.sim.randomization import DomainRandConfig
+from phygile.viz.routing import routing_heatmap
+from phygile.viz.sheet import save_png
 
 #: train_gmt's metrics kept in the variant's file (timings are printed: a resumed run gives the same file)
 TRAIN_KEYS = ("baseline", "trained", "end_iteration", "num_clips", "curriculum", "post_training_from",
@@ -37,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="the variant's model folder (checkpoints, policy.pt)")
     ap.add_argument("--live", default=None, help="dvclive folder")
     ap.add_argument("--metrics", required=True, help="the variant's metrics file")
+    ap.add_argument("--routing", default=None, help="PNG of the per-level expert utilization (an MLP: one column)")
     a = ap.parse_args(argv)
     params = load_params(a.params)
     abl = AblationConfig.from_params(section(params, "ablate_gmt"))
@@ -54,7 +57,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{train.get('train_time_s', 0.0) / 60:.1f} min")
     clips, levels = load_eval_clips(eval_cfg, a.motions, a.difficulty, a.features)
     result, _, table = evaluate_policy_file(eval_cfg, gmt_cfg, dr_cfg, robot, f"{a.out}/policy.pt", clips, levels)
-    write_json(a.metrics, {"variant": a.variant, "label": abl.variants[a.variant].label,
+    label = abl.variants[a.variant].label
+    if a.routing:
+        if "routing" in train:
+            use, title = train["routing"]["utilization"], f"{label}: routing weight per level (%)"
+        else:  # one network: every level goes to it
+            use = {("0" if lv == "unlabeled" else lv): [1.0] for lv in result["trained"]["per_level"]}
+            title = f"{label}: one network, no routing"
+        save_png(a.routing, routing_heatmap(use, title))
+    write_json(a.metrics, {"variant": a.variant, "label": label,
                            "overrides": abl.variants[a.variant].train_gmt, "iterations": cfg.iterations,
                            "tracking": result, "train": {k: train[k] for k in TRAIN_KEYS if k in train}})
     print(table)

@@ -7,15 +7,18 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from PIL import Image
 from stage_runner import run_stage
 from test_gmt_env import clips  # noqa: F401 (pytest fixture)
 
 from phygile.core.params import ParamsError
 from phygile.data.motion import write_motions
 from phygile.gmt.ablation import AblationConfig, ablation_table, apply_overrides, ordering, variant_train_params
+from phygile.viz.routing import HIGH, LOW, routing_heatmap, utilization_matrix
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -108,6 +111,20 @@ def test_ordering_needs_strictly_rising_success_over_every_variant():
     assert ordering(r, ["c", "absent"])["holds"] is False  # a variant without results
 
 
+def test_routing_heatmap_rows_are_levels_in_order_and_cells_shade_with_the_weight():
+    use = {"0": [0.5, 0.5], "10": [0.0, 1.0], "2": [1.0, 0.0]}
+    labels, w = utilization_matrix(use)
+    assert labels == ["L2", "L10", "unlabeled"] and w.tolist() == [[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]]
+    img = routing_heatmap(use, "t", cell=30)
+    assert img.shape == (46 + 3 * 30 + 10, 84 + 2 * 30 + 10, 3) and img.dtype == np.uint8
+    corner = lambda i, j: img[46 + 30 * i + 2, 84 + 30 * j + 2].tolist()  # noqa: E731 (a cell's top-left pixel)
+    assert corner(0, 0) == HIGH.astype(int).tolist() and corner(0, 1) == LOW.astype(int).tolist()
+    assert corner(2, 0) == np.round((LOW + HIGH) / 2).astype(int).tolist()
+    assert np.array_equal(img, routing_heatmap(use, "t", cell=30))
+    with pytest.raises(ValueError, match="different expert counts"):
+        utilization_matrix({"1": [1.0], "2": [0.5, 0.5]})
+
+
 @pytest.fixture
 def ablation_project(clips, tmp_path):  # noqa: F811
     """A tiny project: two train and two val clips, params.yaml with a CPU-seconds train_gmt and two variants."""
@@ -135,11 +152,14 @@ def test_the_stages_train_evaluate_and_tabulate_each_variant(ablation_project):
     for v in ("gmt", "cfm"):
         assert run_stage("ablate_gmt", "--params", params, "--variant", v, "--motions", str(motions),
                          "--difficulty", str(difficulty), "--features", str(features), "--out",
-                         str(root / "models" / v), "--metrics", str(root / "abl" / f"{v}.json")) == 0
+                         str(root / "models" / v), "--metrics", str(root / "abl" / f"{v}.json"), "--routing",
+                         str(root / "abl" / f"{v}_routing.png")) == 0
         m = json.loads((root / "abl" / f"{v}.json").read_text())
         assert m["variant"] == v and m["iterations"] == 2 and m["train"]["end_iteration"] == 2
         assert m["tracking"]["split"] == "val" and m["tracking"]["trained"]["overall"]["num_clips"] == 2
         assert (root / "models" / v / "policy.pt").is_file()
+    heights = {v: np.asarray(Image.open(root / "abl" / f"{v}_routing.png")).shape[0] for v in ("gmt", "cfm")}
+    assert heights == {"gmt": 46 + 2 * 30 + 10, "cfm": 46 + 2 * 30 + 10}  # levels 1 and 2 (train clips / val rows)
     cfm = json.loads((root / "abl" / "cfm.json").read_text())
     assert cfm["train"]["curriculum"]["schedule"] == [1, 2] and "utilization" in cfm["train"]["routing"]
     assert run_stage("ablation_table", "--params", params, "--results", str(root / "abl"), "--table",

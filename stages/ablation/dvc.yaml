@@ -10,7 +10,7 @@ stages:
     foreach: ${ablate_gmt.variants}
     do:
       wdir: ../..
-      cmd: python stages/ablate_gmt.py --variant ${key} --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --out models/ablation/${key} --live metrics/ablation/${key} --metrics metrics/ablation/${key}.json
+      cmd: python stages/ablate_gmt.py --variant ${key} --motions data/processed/motions.parquet --difficulty data/processed/difficulty.parquet --features data/processed/features --out models/ablation/${key} --live metrics/ablation/${key} --metrics metrics/ablation/${key}.json --routing metrics/ablation/${key}_routing.png
       deps:
         - stages/ablate_gmt.py
         - data/processed/motions.parquet
@@ -50,6 +50,9 @@ stages:
         - phygile/robot/g1.py
         - phygile/robot/kinematics.py
         - phygile/sim
+        - phygile/viz/__init__.py
+        - phygile/viz/routing.py
+        - phygile/viz/sheet.py
       params:
         - ablate_gmt.split
         - ablate_gmt.iterations
@@ -67,10 +70,12 @@ stages:
         - metrics/ablation/${key}.json:
             cache: false
       plots:
-        - metrics/ablation/${key}/plots/metrics:
+        - metrics/ablation/${key}/plots/metrics:   # training curves, with Routing/expert_<j> shares of a MoE
             cache: false
             persist: true
             x: step
+        - metrics/ablation/${key}_routing.png:      # per-level expert utilization (phygile/viz/routing.py)
+            cache: false
 
   ablation_table:
     wdir: ../..
