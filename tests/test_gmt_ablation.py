@@ -8,15 +8,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 import yaml
 from PIL import Image
 from stage_runner import run_stage
+from test_gmt_curriculum import write_level_files
 from test_gmt_env import clips  # noqa: F401 (pytest fixture)
 
 from phygile.core.params import ParamsError
-from phygile.data.motion import write_motions
 from phygile.gmt.ablation import AblationConfig, ablation_table, apply_overrides, ordering, variant_train_params
 from phygile.viz.routing import HIGH, LOW, routing_heatmap, utilization_matrix
 
@@ -128,13 +127,7 @@ def test_routing_heatmap_rows_are_levels_in_order_and_cells_shade_with_the_weigh
 @pytest.fixture
 def ablation_project(clips, tmp_path):  # noqa: F811
     """A tiny project: two train and two val clips, params.yaml with a CPU-seconds train_gmt and two variants."""
-    motions, difficulty, features = tmp_path / "motions.parquet", tmp_path / "difficulty.parquet", tmp_path / "f"
-    val = [replace(c, clip_id=f"{c.clip_id}_val") for c in clips]
-    write_motions(motions, [*clips, *val])
-    ids = ["stand_0", "wave_0", "stand_0_val", "wave_0_val"]
-    pd.DataFrame({"clip_id": ids, "level": [1, 2, 1, 2], "excluded": [False] * 4}).to_parquet(difficulty)
-    features.mkdir()
-    pd.DataFrame({"clip_id": ids, "split": ["train", "train", "val", "val"]}).to_parquet(features / "clips.parquet")
+    motions, difficulty, features = write_level_files(tmp_path, clips, "_val", "val")
     p = json.loads(json.dumps(PARAMS))
     p["train_gmt"].update(num_envs=4, iterations=2, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
                           num_mini_batches=2, actor_hidden_dims=[32], critic_hidden_dims=[32], eval_steps=10,

@@ -114,17 +114,25 @@ def test_adaptive_sampling_runs_inside_each_level_keeping_the_level_shares(robot
     assert float(s.probs[2:].sum()) == 0.0 and not s.active[2:].any()
 
 
+def write_level_files(d, clips, suffix: str, second_split: str):  # noqa: F811
+    """motions / difficulty / features files of the two clips (levels 1, 2; train) and their copies ``<id><suffix>``
+    (the same levels, split ``second_split``)."""
+    motions, difficulty, features = d / "motions.parquet", d / "difficulty.parquet", d / "features"
+    more = [replace(c, clip_id=f"{c.clip_id}{suffix}") for c in clips]
+    write_motions(motions, [*clips, *more])
+    ids = [c.clip_id for c in [*clips, *more]]
+    levels = {"stand": 1, "wave": 2}
+    pd.DataFrame({"clip_id": ids, "level": [levels[i.split("_")[0]] for i in ids],
+                  "excluded": [False] * len(ids)}).to_parquet(difficulty)
+    features.mkdir()
+    pd.DataFrame({"clip_id": ids, "split": ["train"] * len(clips) + [second_split] * len(more)}).to_parquet(
+        features / "clips.parquet")
+    return motions, difficulty, features
+
+
 @pytest.fixture(scope="module")
 def level_files(clips, tmp_path_factory):  # noqa: F811
-    d = tmp_path_factory.mktemp("curriculum_data")
-    motions, difficulty, features = d / "motions.parquet", d / "difficulty.parquet", d / "features"
-    more = [replace(c, clip_id=f"{c.clip_id}_b") for c in clips]
-    write_motions(motions, [*clips, *more])
-    ids = ["stand_0", "wave_0", "stand_0_b", "wave_0_b"]
-    pd.DataFrame({"clip_id": ids, "level": [1, 2, 1, 2], "excluded": [False] * 4}).to_parquet(difficulty)
-    features.mkdir()
-    pd.DataFrame({"clip_id": ids, "split": ["train"] * 4}).to_parquet(features / "clips.parquet")
-    return motions, difficulty, features
+    return write_level_files(tmp_path_factory.mktemp("curriculum_data"), clips, "_b", "train")
 
 
 MOE = replace(TINY, levels=(1, 2), save_interval=2, eval_steps=4, actor_class="phygile.gmt.moe:MoEModel",
