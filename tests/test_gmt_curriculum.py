@@ -15,7 +15,7 @@ from phygile.gmt import GMTConfig
 from phygile.gmt.adaptive import AdaptiveSampler, AdaptiveSamplingConfig
 from phygile.gmt.curriculum import CurriculumConfig, LevelCurriculum, intro_ratio, pool_weights
 from phygile.gmt.motion_lib import MotionLibrary
-from phygile.gmt.train import GMTTrainConfig, train_gmt
+from phygile.gmt.train import NORMALIZER_WARMUP_ROLLOUTS, GMTTrainConfig, train_gmt
 from phygile.sim.randomization import DomainRandConfig
 
 CFG = CurriculumConfig(enabled=True, check_interval=10, min_iterations=30, max_iterations=100, min_improvement=0.03,
@@ -184,3 +184,24 @@ def test_stage_two_splits_the_run_and_releases_every_expert(robot, level_files, 
     assert int(sd["active"]) == 2 and int(sd["max_level"]) == 0  # masks and hard routing off
     util = m["routing"]["utilization"]
     assert set(util) == {"1", "2"} and all(sum(v) == pytest.approx(1.0, abs=1e-3) for v in util.values())
+
+
+def test_stage_one_keeps_the_observation_statistics_of_every_training_file(robot, level_files, tmp_path):
+    """The normalizers learn from NORMALIZER_WARMUP_ROLLOUTS rollouts' worth of steps over all files, then from no
+    rollout drawn while a level is still locked; without the curriculum they learn from every rollout as before."""
+    motions, difficulty, features = level_files
+    slow = CurriculumConfig(enabled=True, check_interval=1, min_iterations=50, max_iterations=50, patience=1)
+    cfg = replace(TINY, levels=(1, 2), iterations=3, save_interval=3, curriculum=slow)
+    per_rollout = cfg.num_envs * cfg.num_steps_per_env
+
+    def count(c, name):
+        train_gmt(c, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / name,
+                  features_dir=features)
+        return int(torch.load(tmp_path / name / "policy.pt", weights_only=True)["actor_state_dict"][
+            "obs_normalizer.count"])
+
+    assert count(cfg, "stage1") == NORMALIZER_WARMUP_ROLLOUTS * per_rollout  # frozen: level 2 still locked
+    fast = replace(slow, min_iterations=1, max_iterations=1)  # level 2 (the last) unlocked after iteration 0:
+    # the updates after rollouts 1 and 2 learn from them (all files), the one after rollout 0 (level 1) does not
+    assert count(replace(cfg, curriculum=fast), "unlocked") == (NORMALIZER_WARMUP_ROLLOUTS + 2) * per_rollout
+    assert count(replace(cfg, curriculum=CurriculumConfig()), "plain") == 3 * per_rollout  # no curriculum

@@ -41,6 +41,7 @@ from typing import Any
 
 import pandas as pd
 import torch
+from rsl_rl.modules.normalization import EmpiricalNormalization
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
@@ -532,6 +533,51 @@ def _policy_fn(actor: torch.nn.Module, device: str | torch.device = "cpu") -> Ca
     return _Deterministic(actor, device)
 
 
+#: Stage I's observation statistics come from this many rollouts' worth of steps over every training file
+NORMALIZER_WARMUP_ROLLOUTS = 4
+
+
+def normalizers(runner: OnPolicyRunner) -> list[EmpiricalNormalization]:
+    """The empirical normalizers of the actor (policy observation, a MoE's look-ahead frames) and the critic."""
+    found = []
+    for model in (runner.alg.get_policy(), getattr(runner.alg, "_raw_critic", runner.alg.critic)):
+        for name in ("obs_normalizer", "future_normalizer"):
+            norm = getattr(model, name, None)
+            if isinstance(norm, EmpiricalNormalization):
+                found.append(norm)
+    return found
+
+
+def freeze_normalizers(runner: OnPolicyRunner, frozen: bool) -> None:
+    """Stop (``frozen``) or resume the normalizers' running statistics (rsl-rl's ``until`` = the current count).
+
+    A Stage I pool is narrow: after 3 iterations on level 1 (and the standing reference) 144 of the 616 policy
+    inputs had zero variance, so the next level's clips entered at up to 100× their scale (``eps`` 0.01) and the
+    trained policy jittered (MPJVE 4.4 rad/s on the val split vs 0.37 with the statistics of every file; docs/
+    tracker.md "Observation statistics in Stage I"). So the curriculum keeps the statistics of
+    :func:`warm_up_normalizers` until its last level is unlocked (or Stage II starts)."""
+    for norm in normalizers(runner):
+        norm.until = int(norm.count.item()) if frozen else None
+
+
+@torch.no_grad()
+def warm_up_normalizers(env: TrackingEnv, runner: OnPolicyRunner, steps: int, device: str | torch.device) -> None:
+    """Feed ``steps`` steps of ``env`` (drawing from every training file) under the initial policy's mean action
+    into the normalizers of the actor and the critic (before Stage I; the run then freezes them)."""
+    actor, critic = runner.alg.get_policy(), getattr(runner.alg, "_raw_critic", runner.alg.critic)
+    modes = actor.training, critic.training
+    policy = _policy_fn(actor, device)
+    obs = env.reset()
+    for _ in range(steps):
+        actor.train(), critic.train()  # the normalizers learn in train mode only
+        actor.update_normalization(obs.to(device))
+        critic.update_normalization(obs.to(device))
+        actor.eval()
+        obs, _, dones, _ = env.step(policy(obs))
+        policy.reset(dones)
+    actor.train(modes[0]), critic.train(modes[1])
+
+
 def actor_route_width(cfg: GMTTrainConfig) -> int:
     """Columns of the ``route`` group a training env needs for ``cfg``'s actor: a mixture-of-experts actor's
     routing context (:func:`phygile.gmt.config.route_width`), 0 for any other."""
@@ -773,13 +819,21 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         scale_expert_steps(runner.alg.optimizer, actor)  # per-expert step sizes (the new expert's cold start)
     runner.expansion = monitor  # type: ignore[attr-defined]  (saved with the checkpoints: run_state)
 
+    def stage_one_statistics(iteration: int) -> bool:  # iteration's rollout drew from a Stage I pool
+        return curriculum is not None and not curriculum.done and iteration < stage2_start(cfg)
+
     def iteration_end(iteration: int) -> None:  # between two rollouts (IterationEnd)
+        # rsl-rl's normalizers learn in the PPO update that follows, from the rollout that just ended
+        # (iteration - 1): frozen when that rollout drew from a Stage I pool (freeze_normalizers)
+        frozen = stage_one_statistics(iteration - 1)
         policy = runner.alg.get_policy()
         if iteration >= stage2_start(cfg):
             if monitor is not None and isinstance(policy, MoEModel):
                 add_expert_if_due(cfg.post_training, monitor, policy, iteration)
         elif curriculum is not None:
             apply_curriculum(curriculum, iteration, env.sampler, groups, policy)
+        if curriculum is not None:
+            freeze_normalizers(runner, frozen)
 
     hook = IterationEnd(cfg.num_steps_per_env, iteration_end)
     if curriculum is not None or monitor is not None:
@@ -803,6 +857,11 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
             torch.manual_seed(cfg.seed + ranks.rank + start)
         if live_dir is not None and ranks.is_main:
             truncate_curves(live_dir, it)
+    if curriculum is not None:  # Stage I normalizes by every training file's statistics (freeze_normalizers)
+        if start == 0:
+            warm_up_normalizers(make_env(cfg.num_envs, cfg.seed + 20_000 + ranks.rank, cfg.stand_share, False),
+                                runner, NORMALIZER_WARMUP_ROLLOUTS * cfg.num_steps_per_env, cfg.device)
+        freeze_normalizers(runner, stage_one_statistics(start))  # rollout `start` draws from the current pool
     MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
     MetricsWriter.resume = resume is not None
     MetricsWriter.history = {}
