@@ -1,9 +1,11 @@
 """DVC stage ``ablate_gmt@<variant>`` (stages/ablation/dvc.yaml): one row of the tracker ablation (paper, Table
-"Quantitative evaluation on General Motion Tracking") — ``train_gmt`` with the variant's overrides at the shared
-budget, then ``eval_tracking``'s protocol on ``ablate_gmt.split`` (no MCAP).
+"Quantitative evaluation on General Motion Tracking") — the variant's Stage II (global soft post-training),
+resumed from the last checkpoint of ``ablate_gmt_stage_one@<variant>`` (nothing left to train for a variant
+without Stage II), then ``eval_tracking``'s protocol on ``ablate_gmt.split`` (no MCAP).
 
 Params: ``ablate_gmt``, ``train_gmt``, ``gmt``, ``domain_rand``, ``eval_tracking``, ``robot``. Checkpoints persist
-in ``<out>/checkpoints``: a killed variant resumes from its last one.
+in ``<out>/checkpoints``, seeded from Stage I's (``phygile.gmt.train.continue_from``): a killed Stage II resumes
+from its last one, a new Stage I starts it afresh.
 """
 
 from __future__ import annotations
@@ -12,21 +14,17 @@ import argparse
 import sys
 from dataclasses import replace
 
-from phygile.core.distributed import Ranks
+from phygile.core.distributed import Ranks, barrier
 from phygile.core.io import write_json
 from phygile.core.params import load_params, section
-from phygile.gmt.ablation import AblationConfig, variant_train_params
+from phygile.gmt.ablation import TRAIN_KEYS, AblationConfig, variant_train_params
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
-from phygile.gmt.train import train_gmt
+from phygile.gmt.train import continue_from, stage_one_config, train_gmt
 from phygile.robot import G1, G1Config
 from phygile.sim.randomization import DomainRandConfig
 from phygile.viz.routing import routing_heatmap
 from phygile.viz.sheet import save_png
-
-#: train_gmt's metrics kept in the variant's file (timings are printed: a resumed run gives the same file)
-TRAIN_KEYS = ("baseline", "trained", "end_iteration", "num_clips", "curriculum", "post_training_from",
-              "expert_addition", "routing", "sampling")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--motions", default="data/processed/motions.parquet")
     ap.add_argument("--difficulty", default="data/processed/difficulty.parquet")
     ap.add_argument("--features", default="data/processed/features", help="for the train/val/test split")
+    ap.add_argument("--stage-one", required=True, help="ablate_gmt_stage_one's folder (checkpoints, live)")
     ap.add_argument("--out", required=True, help="the variant's model folder (checkpoints, policy.pt)")
     ap.add_argument("--live", default=None, help="dvclive folder")
     ap.add_argument("--metrics", required=True, help="the variant's metrics file")
@@ -49,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
     dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
     robot = G1(G1Config.from_params(params.get("robot")))
+    if Ranks.from_env().is_main:  # Stage II starts from Stage I's last checkpoint (and curves)
+        live = None if a.live is None else (f"{a.stage_one}/live", a.live)
+        continue_from(a.stage_one, a.out, stage_one_config(cfg).iterations - 1, live)
+    barrier()
     train = train_gmt(cfg, gmt_cfg, dr_cfg, robot, a.motions, a.difficulty, a.out, live_dir=a.live,
                       features_dir=a.features)
     if not Ranks.from_env().is_main:

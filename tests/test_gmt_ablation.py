@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from PIL import Image
 from stage_runner import run_stage
@@ -17,10 +18,18 @@ from test_gmt_env import clips  # noqa: F401 (pytest fixture)
 
 from phygile.core.params import ParamsError
 from phygile.gmt.ablation import AblationConfig, ablation_table, apply_overrides, ordering, variant_train_params
+from phygile.gmt.config import GMTConfig
+from phygile.gmt.train import train_gmt
+from phygile.robot import G1, G1Config
+from phygile.sim.randomization import DomainRandConfig
 from phygile.viz.routing import HIGH, LOW, routing_heatmap, utilization_matrix
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def PARAMS_OF(root: Path) -> dict:
+    return yaml.safe_load((root / "params.yaml").read_text())
 
 
 def test_overrides_set_dotted_keys_on_a_copy():
@@ -134,33 +143,49 @@ def ablation_project(clips, tmp_path):  # noqa: F811
                           nthread=1, levels=[1, 2], include_unlabeled=False, stand_share=0.0)
     p["train_gmt"]["moe"].update(num_experts=2, latent_dim=8, encoder_channels=8, gate_hidden_dims=[8])
     p["eval_tracking"].update(max_envs=4)
-    p["ablate_gmt"]["variants"] = {k: p["ablate_gmt"]["variants"][k] for k in ("gmt", "cfm")}
+    p["ablate_gmt"]["variants"] = {k: p["ablate_gmt"]["variants"][k] for k in ("gmt", "phygile")}
+    p["ablate_gmt"]["variants"]["phygile"]["train_gmt"]["post_training.start_iteration"] = 1  # Stage II: it 1
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
     return tmp_path, motions, difficulty, features
 
 
 def test_the_stages_train_evaluate_and_tabulate_each_variant(ablation_project):
+    """Stage I, then Stage II resumed from it, per variant (PhyGile: Stage II from iteration 1; the MLP: nothing
+    left after Stage I), equal to one uninterrupted run; then the table."""
     root, motions, difficulty, features = ablation_project
     params = str(root / "params.yaml")
-    for v in ("gmt", "cfm"):
-        assert run_stage("ablate_gmt", "--params", params, "--variant", v, "--motions", str(motions),
-                         "--difficulty", str(difficulty), "--features", str(features), "--out",
-                         str(root / "models" / v), "--metrics", str(root / "abl" / f"{v}.json"), "--routing",
-                         str(root / "abl" / f"{v}_routing.png")) == 0
+    data = ("--motions", str(motions), "--difficulty", str(difficulty), "--features", str(features))
+    for v in ("gmt", "phygile"):
+        one = root / "models" / v / "stage_one"
+        assert run_stage("ablate_gmt_stage_one", "--params", params, "--variant", v, *data, "--out", str(one)) == 0
+        assert json.loads((one / "train.json").read_text())["iterations"] == {"gmt": 2, "phygile": 1}[v]
+        assert run_stage("ablate_gmt", "--params", params, "--variant", v, *data, "--stage-one", str(one), "--out",
+                         str(root / "models" / v), "--live", str(root / "abl" / v), "--metrics",
+                         str(root / "abl" / f"{v}.json"), "--routing", str(root / "abl" / f"{v}_routing.png")) == 0
         m = json.loads((root / "abl" / f"{v}.json").read_text())
         assert m["variant"] == v and m["iterations"] == 2 and m["train"]["end_iteration"] == 2
         assert m["tracking"]["split"] == "val" and m["tracking"]["trained"]["overall"]["num_clips"] == 2
-        assert (root / "models" / v / "policy.pt").is_file()
-    heights = {v: np.asarray(Image.open(root / "abl" / f"{v}_routing.png")).shape[0] for v in ("gmt", "cfm")}
-    assert heights == {"gmt": 46 + 2 * 30 + 10, "cfm": 46 + 2 * 30 + 10}  # levels 1 and 2 (train clips / val rows)
-    cfm = json.loads((root / "abl" / "cfm.json").read_text())
-    assert cfm["train"]["curriculum"]["schedule"] == [1, 2] and "utilization" in cfm["train"]["routing"]
+        curve = (root / "abl" / v / "plots" / "metrics" / "Metrics" / "mpjpe.tsv").read_text().splitlines()
+        assert [ln.split("\t")[0] for ln in curve[1:]] == ["0", "1"]  # Stage I's step, then Stage II's
+    phy = json.loads((root / "abl" / "phygile.json").read_text())
+    assert phy["train"]["post_training_from"] == 1 and phy["train"]["curriculum"]["schedule"][0] == 1
+    assert "utilization" in phy["train"]["routing"]
+    p = yaml.safe_load((root / "params.yaml").read_text())
+    cfg = variant_train_params(p["train_gmt"], AblationConfig.from_params(p["ablate_gmt"]), "phygile")
+    train_gmt(cfg, GMTConfig.from_params(p["gmt"]), DomainRandConfig.from_params(p["domain_rand"]),
+              G1(G1Config.from_params(p["robot"])), motions, difficulty, root / "one_run",
+              features_dir=features)  # the same variant in one call: the two stages are that run, exactly
+    a = torch.load(root / "one_run" / "policy.pt", weights_only=True)["actor_state_dict"]
+    b = torch.load(root / "models" / "phygile" / "policy.pt", weights_only=True)["actor_state_dict"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    heights = {v: np.asarray(Image.open(root / "abl" / f"{v}_routing.png")).shape[0] for v in ("gmt", "phygile")}
+    assert heights == {"gmt": 46 + 2 * 30 + 10, "phygile": 46 + 2 * 30 + 10}  # levels 1 and 2 (train clips)
     assert run_stage("ablation_table", "--params", params, "--results", str(root / "abl"), "--table",
                      str(root / "t.md"), "--metrics", str(root / "t.json")) == 0
     md = (root / "t.md").read_text()
-    assert "| GMT (MLP) |" in md and "| PhyGile-CFM: + MoE (Stage I) |" in md and "| Zero action |" in md
+    assert "| GMT (MLP) |" in md and "| PhyGile: + Stage II, expert addition |" in md and "| Zero action |" in md
     summary = json.loads((root / "t.json").read_text())
-    assert sorted(summary["variants"]) == ["cfm", "gmt"] and summary["paper_ordering"]["variants"] == ["cfm"]
+    assert sorted(summary["variants"]) == ["gmt", "phygile"] and summary["paper_ordering"]["variants"] == ["phygile"]
     (root / "abl" / "gmt.json").unlink()
     with pytest.raises(FileNotFoundError, match="run stage ablate_gmt@gmt"):
         run_stage("ablation_table", "--params", params, "--results", str(root / "abl"), "--table", str(root / "t.md"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,15 +12,19 @@ from test_gmt_env import TINY, clips, train_files  # noqa: F401 (pytest fixtures
 
 from phygile.core.io import truncate_curves
 from phygile.core.params import ParamsError
+from phygile.gmt.curriculum import PostTrainingConfig
 from phygile.gmt.policy import load_policy
 from phygile.gmt.train import (
     GMTTrainConfig,
+    _resume_point,
     chunks,
     clips_digest,
+    continue_from,
     latest_checkpoint,
     run_signature,
     save_policy,
     scaled_terminations,
+    stage_one_config,
     termination_scale,
     train_gmt,
 )
@@ -133,6 +138,60 @@ def test_killed_and_resumed_run_equals_uninterrupted(robot, train_files, tmp_pat
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert m["trained"] == m_ref["trained"]
     assert _curves(live) == _curves(ref_live)  # no duplicate or stale steps
+
+
+def test_stage_one_signature_ignores_only_the_stage_two_settings():
+    from phygile.gmt import GMTConfig
+
+    gmt, dr, ids = GMTConfig(), DomainRandConfig(), ["a"]
+    s2 = replace(RUN, post_training=PostTrainingConfig(start_iteration=3, balance_weight=0.05))
+    one = run_signature(s2, gmt, dr, ids, stage_one=True)
+    assert run_signature(RUN, gmt, dr, ids, stage_one=True) == one != run_signature(s2, gmt, dr, ids)
+    assert run_signature(replace(s2, seed=1), gmt, dr, ids, stage_one=True) != one
+    assert stage_one_config(s2).iterations == 3 and stage_one_config(RUN).iterations == RUN.iterations
+    assert stage_one_config(replace(s2, iterations=2)).iterations == 2  # the run ends before Stage II
+
+
+def _fake_checkpoints(ck: Path, iterations: list[int], signature: dict) -> None:
+    ck.mkdir(parents=True, exist_ok=True)
+    for it in iterations:
+        torch.save({"iter": it, "infos": {"run": {}}}, ck / f"model_{it}.pt")
+    (ck / "signature.json").write_text(json.dumps(signature))
+
+
+def test_checkpoints_made_before_stage_two_serve_new_stage_two_settings(tmp_path):
+    ck = tmp_path / "checkpoints"
+    _fake_checkpoints(ck, [1, 3, 5, 7], {"signature": "old", "stage_one": "one", "stage_two_from": 5})
+    state, it = _resume_point(ck, "new", stage_one="one", stage_two_from=6)  # Stage II of the old run began at 5
+    assert it == 3 and state["iter"] == 3
+    assert sorted(p.name for p in (ck / "superseded-old").iterdir()) == ["model_5.pt", "model_7.pt"]  # kept
+    assert json.loads((ck / "signature.json").read_text())["signature"] == "new"
+    _fake_checkpoints(ck, [1, 3], {"signature": "new", "stage_one": "one", "stage_two_from": 6})
+    assert _resume_point(ck, "new2", stage_one="one", stage_two_from=2)[1] == 1  # a Stage II that starts earlier
+    assert _resume_point(ck, "other", stage_one="other-one", stage_two_from=None) is None  # other Stage I settings
+    assert latest_checkpoint(ck) is None
+    assert json.loads((ck / "signature.json").read_text()) == {"signature": "other"}  # no Stage II: as before
+    _fake_checkpoints(ck, [4], {"signature": "old"})  # a folder of before this record: only a full match serves
+    assert _resume_point(ck, "new", stage_one="one", stage_two_from=None) is None
+
+
+def test_stage_two_is_seeded_from_stage_one_and_reseeded_only_by_a_new_stage_one(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    _fake_checkpoints(one / "checkpoints", [1, 3], {"signature": "s"})
+    (one / "live" / "plots").mkdir(parents=True)
+    (one / "live" / "plots" / "a.tsv").write_text("step\ta\n0\t1\n")
+    with pytest.raises(FileNotFoundError, match=r"must end with model_4\.pt \(its last checkpoint is model_3\.pt\)"):
+        continue_from(one, two, 4)
+    assert continue_from(one, two, 3, (one / "live", tmp_path / "curves")) is True
+    assert sorted(p.name for p in (two / "checkpoints").iterdir()) == ["model_3.pt", "signature.json", "stage_one.json"]
+    assert (tmp_path / "curves" / "plots" / "a.tsv").read_text() == "step\ta\n0\t1\n"
+    torch.save({"iter": 5, "infos": {"run": {}}}, two / "checkpoints" / "model_5.pt")  # Stage II's own progress
+    assert continue_from(one, two, 3) is False and (two / "checkpoints" / "model_5.pt").is_file()  # kept: resumes
+    torch.save({"iter": 3, "infos": {"run": {}}, "new": True}, one / "checkpoints" / "model_3.pt")  # Stage I rerun
+    assert continue_from(one, two, 3) is True
+    aside = [p for p in (two / "checkpoints").iterdir() if p.name.startswith("superseded-stage-one-")]
+    assert len(aside) == 1 and sorted(p.name for p in aside[0].iterdir()) == ["model_3.pt", "model_5.pt"]
+    assert torch.load(two / "checkpoints" / "model_3.pt", weights_only=True)["new"] is True
 
 
 def test_other_settings_set_old_checkpoints_aside(robot, train_files, tmp_path):  # noqa: F811

@@ -22,6 +22,10 @@ from typing import Any
 from phygile.core.params import ParamsError, bounded, check_keys, from_params
 from phygile.gmt.train import GMTTrainConfig
 
+#: train_gmt's metrics kept in a variant's files (timings are printed: a resumed run gives the same file)
+TRAIN_KEYS = ("baseline", "trained", "end_iteration", "num_clips", "curriculum", "post_training_from",
+              "expert_addition", "routing", "sampling")
+
 
 @dataclass
 class AblationVariant:

@@ -11,7 +11,11 @@ replace the MLP without touching this code), and trains to ``iterations`` **tota
   (``torch.load(weights_only=True)``; the rsl-rl checkpoint holds only state dicts and ints) and training
   continues at ``it + 1`` (raising ``iterations`` extends a finished run; a call whose target is already
   reached trains nothing); checkpoints of other settings or data are moved to ``superseded-<signature>/``
-  (never deleted) and training starts afresh;
+  (never deleted) and training starts afresh — except the checkpoints made before Stage II when only the
+  Stage II settings (``post_training``) changed: those still serve (:func:`run_signature` ``stage_one``);
+* Stage II as a run of its own (DVC ``ablate_gmt@<variant>`` after ``ablate_gmt_stage_one@<variant>``):
+  :func:`stage_one_config` is the run cut where Stage II begins, :func:`continue_from` seeds another folder with
+  its last checkpoint, and the full run there resumes from it, exactly as one uninterrupted run;
 * the final actor is written atomically to ``out_dir/policy.pt`` (:func:`save_policy`), the input of
   ``eval_tracking`` and ``export-onnx``;
 * the freshly initialized policy (seeded) and the trained one are evaluated deterministically (action =
@@ -32,6 +36,7 @@ import logging
 import math
 import os
 import re
+import shutil
 import time
 from collections import deque
 from collections.abc import Callable
@@ -48,7 +53,7 @@ from tensordict import TensorDict
 
 from phygile.core.checkpoint import config_signature, content_digest, save_checkpoint
 from phygile.core.distributed import Ranks, barrier, init_process_group
-from phygile.core.io import truncate_curves, write_json
+from phygile.core.io import atomic_path, truncate_curves, write_json
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
 from phygile.data.mirror import mirror_clip
@@ -309,8 +314,9 @@ def run_state(runner: OnPolicyRunner) -> dict[str, Any]:
     return state
 
 
-def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any]) -> None:
-    """Inverse of :func:`run_state`."""
+def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any], stage_two: bool = True) -> None:
+    """Inverse of :func:`run_state`. A checkpoint made before Stage II (not ``stage_two``) leaves the
+    expert-addition record as built: Stage I never touches it, and a Stage I run without one serves too."""
     env, lg = runner.env, runner.logger
     torch.set_rng_state(state["torch_rng"])
     env.generator.set_state(state["env_rng"])
@@ -325,7 +331,7 @@ def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any]) -> None:
         if "curriculum" not in state:
             raise ValueError("checkpoint has no curriculum state (made without train_gmt.curriculum)")
         runner.curriculum.load_state_dict(state["curriculum"])
-    if getattr(runner, "expansion", None) is not None:
+    if getattr(runner, "expansion", None) is not None and stage_two:
         if "expansion" not in state:
             raise ValueError("checkpoint has no expert-addition state (made without post_training.expert_addition)")
         runner.expansion.load_state_dict(state["expansion"])
@@ -684,13 +690,19 @@ def clips_digest(clips: list[MotionClip]) -> str:
     return content_digest(*(x for c in clips for x in (c.clip_id, repr(c.fps), c.root_pos, c.root_quat, c.dof_pos)))
 
 
-def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str]) -> str:
+def run_signature(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, clip_ids: list[str],
+                  stage_one: bool = False) -> str:
     """Hash of everything that shapes a training run except its length (``iterations``) and logging.
 
     ``save_interval`` is part of it: episodes restart and the termination curriculum steps at checkpoint
-    intervals, so a run resumed with another interval would not equal an uninterrupted one.
+    intervals, so a run resumed with another interval would not equal an uninterrupted one. With
+    ``stage_one``, the hash of what shapes the run **before** Stage II: everything but ``post_training``
+    (Stage I never reads it: the expert-addition record starts untouched and the per-expert step sizes are all
+    1 until Stage II), so a Stage I checkpoint serves every Stage II setting (:func:`_resume_point`).
     """
     skip = {"iterations", "quiet", "eval_steps", "eval_envs", "nthread", "update_threads"}
+    if stage_one:
+        skip.add("post_training")
     train = {k: v for k, v in asdict(cfg).items() if k not in skip}
     return config_signature(train, asdict(gmt_cfg), asdict(dr_cfg), clip_ids, {"resume_format": RESUME_FORMAT})
 
@@ -706,23 +718,37 @@ def set_aside(ckpt_dir: Path, files: list[Path], folder: str) -> Path | None:
     return dest
 
 
-def _resume_point(ckpt_dir: Path, signature: str, tidy: bool = True) -> tuple[dict[str, Any], int] | None:
+def _resume_point(ckpt_dir: Path, signature: str, tidy: bool = True, stage_one: str | None = None,
+                  stage_two_from: int | None = None) -> tuple[dict[str, Any], int] | None:
     """(state, iteration) of the newest readable checkpoint of this signature, or None.
 
-    With ``tidy`` (rank 0), checkpoints of other settings are moved to ``superseded-<their signature>/`` (kept,
-    never deleted), and unreadable ones to ``unreadable/``, each with a warning naming the files; the other
-    ranks of a ``torchrun`` job only read.
+    A checkpoint of other settings still serves when only the Stage II settings differ: its run's
+    ``stage_one`` signature equals this one's and it was made before either run's Stage II began
+    (``stage_two_from``: ``post_training.start_iteration``, None for a run without Stage II). Only a run with a
+    Stage II records its ``stage_one`` signature (a run without one writes the same ``signature.json`` as
+    before Stage II existed, so its DVC outputs keep their hashes). With ``tidy``
+    (rank 0), the checkpoints that do not serve are moved to ``superseded-<their signature>/`` (kept, never
+    deleted), and unreadable ones to ``unreadable/``, each with a warning naming the files; the other ranks of a
+    ``torchrun`` job only read.
     """
     sig_file = ckpt_dir / "signature.json"
-    old = json.loads(sig_file.read_text()).get("signature") if sig_file.is_file() else None
+    saved = json.loads(sig_file.read_text()) if sig_file.is_file() else {}
+    old = saved.get("signature")
     if old != signature and not tidy:
         return None
     if old != signature:
-        moved = set_aside(ckpt_dir, [f for _, f in checkpoints(ckpt_dir)], f"superseded-{str(old)[:12]}")
+        serves = stage_one is not None and saved.get("stage_one") == stage_one
+        until = min(math.inf if v is None else v for v in (saved.get("stage_two_from"), stage_two_from))
+        stale = [f for it, f in checkpoints(ckpt_dir) if not (serves and it < until)]
+        moved = set_aside(ckpt_dir, stale, f"superseded-{str(old)[:12]}")
         if moved is not None:
             log.warning("train_gmt: checkpoints of other settings moved to %s (kept; delete them yourself)", moved)
-        write_json(sig_file, {"signature": signature})
-        return None
+        record = {"signature": signature}
+        if stage_two_from is not None:  # a run with a Stage II: its Stage I checkpoints may serve other Stage II settings
+            record.update(stage_one=stage_one, stage_two_from=stage_two_from)
+        write_json(sig_file, record)
+        if not serves:
+            return None
     for it, f in checkpoints(ckpt_dir):
         try:
             state = torch.load(f, map_location="cpu", weights_only=True)
@@ -736,6 +762,51 @@ def _resume_point(ckpt_dir: Path, signature: str, tidy: bool = True) -> tuple[di
             log.warning("train_gmt: %s is unreadable (%s: %s); moved to %s, trying the previous one",
                         f, type(e).__name__, e, dest)
     return None
+
+
+def stage_one_config(cfg: GMTTrainConfig) -> GMTTrainConfig:
+    """The run cut where Stage II begins (the whole run without Stage II): DVC stage ``ablate_gmt_stage_one``
+    trains it; the same signature as ``cfg``'s, so the full run resumes from its last checkpoint."""
+    return replace(cfg, iterations=min(cfg.iterations, stage2_start(cfg)))
+
+
+def continue_from(stage_one_dir: str | Path, out_dir: str | Path, iteration: int,
+                  live: tuple[str | Path, str | Path] | None = None) -> bool:
+    """Seed ``out_dir/checkpoints`` with Stage I's last checkpoint (``model_<iteration>.pt`` of
+    ``stage_one_dir/checkpoints``) and its ``signature.json``, so that :func:`train_gmt` on ``out_dir`` resumes
+    with Stage II (paper, Methods: global soft post-training after the curriculum).
+
+    ``out_dir/checkpoints/stage_one.json`` records which Stage I checkpoint (by content digest) the folder
+    descends from: while it is the same, the folder is kept (a killed Stage II resumes from its own last
+    checkpoint); otherwise its checkpoints are set aside (``superseded-stage-one-<digest>/``, never deleted), the
+    Stage I checkpoint is copied in and, with ``live`` = (Stage I's dvclive folder, this run's), the curves too,
+    so the Stage II curves continue Stage I's. Returns whether the folder was seeded afresh. Raises
+    :class:`FileNotFoundError` when Stage I has not reached ``iteration``.
+    """
+    src, dst = Path(stage_one_dir) / "checkpoints", Path(out_dir) / "checkpoints"
+    last = latest_checkpoint(src)
+    if last is None or last[1] != iteration or not (src / "signature.json").is_file():
+        at = "no checkpoint" if last is None else f"its last checkpoint is model_{last[1]}.pt"
+        raise FileNotFoundError(f"{src}: Stage I must end with model_{iteration}.pt ({at}): run Stage I first")
+    path = last[0]
+    lineage = {"checkpoint": path.name, "digest": content_digest(path),
+               "signature": json.loads((src / "signature.json").read_text())}
+    record = dst / "stage_one.json"
+    if record.is_file() and json.loads(record.read_text()) == lineage:
+        return False
+    dst.mkdir(parents=True, exist_ok=True)
+    old = json.loads(record.read_text()).get("digest", "") if record.is_file() else "none"
+    moved = set_aside(dst, [f for _, f in checkpoints(dst)], f"superseded-stage-one-{old[:12]}")
+    if moved is not None:
+        log.warning("train_gmt: checkpoints of another Stage I moved to %s (kept; delete them yourself)", moved)
+    for f in (path, src / "signature.json"):
+        with atomic_path(dst / f.name) as tmp:
+            shutil.copyfile(f, tmp)
+    if live is not None and Path(live[0]).is_dir():  # the whole folder replaced at once
+        with atomic_path(live[1]) as tmp:
+            shutil.copytree(live[0], tmp)
+    write_json(record, lineage)
+    return True
 
 
 def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
@@ -841,8 +912,11 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     baseline = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
 
     # everything above validated the settings: only now are other runs' checkpoints set aside
-    signature = run_signature(signature_cfg, gmt_cfg, dr_cfg, [*ids, clips_digest(clips)])
-    resume = _resume_point(ckpt_dir, signature) if ranks.is_main else None
+    data = [*ids, clips_digest(clips)]
+    signature = run_signature(signature_cfg, gmt_cfg, dr_cfg, data)
+    stage_one = run_signature(signature_cfg, gmt_cfg, dr_cfg, data, stage_one=True)
+    s2 = cfg.post_training.start_iteration
+    resume = _resume_point(ckpt_dir, signature, stage_one=stage_one, stage_two_from=s2) if ranks.is_main else None
     barrier()  # the other ranks read what rank 0 left
     if not ranks.is_main:
         resume = _resume_point(ckpt_dir, signature, tidy=False)
@@ -852,7 +926,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
         runner.alg.load(state, None, strict=True)
         start = it + 1
         if ranks.is_main:  # the saved run state is rank 0's; the other ranks draw anew from their own seed
-            restore_run_state(runner, state["infos"]["run"])
+            restore_run_state(runner, state["infos"]["run"], stage_two=start > stage2_start(cfg))
         else:
             torch.manual_seed(cfg.seed + ranks.rank + start)
         if live_dir is not None and ranks.is_main:
