@@ -27,7 +27,8 @@ $(STAMP): requirements.lock requirements-dev.lock pyproject.toml
 pipeline: install
 	dvc repro
 
-# the tracker ablation (five trackers at the pipeline's budget, about 70 min on 2 cores; docs/tracker.md)
+# the tracker ablation (five trackers at the pipeline's budget, two stages each: about 70 min on a 2-core machine at
+# the committed lock's speed, 2.5 h on a slower one; docs/tracker.md)
 ablation: install
 	dvc repro stages/ablation/dvc.yaml
 

@@ -165,6 +165,24 @@ def test_stage_one_promotes_unlocks_the_next_expert_and_resumes_exactly(robot, l
     assert m["curriculum"] == ref["curriculum"] and m["trained"] == ref["trained"]
 
 
+def test_a_run_resumed_at_its_end_reports_what_it_ended_with(robot, level_files, tmp_path):
+    """Nothing left to train (a DVC stage rerun, or Stage II of a variant without one): the sampler's pool, the
+    curriculum, the routing and the evaluation are those the run ended with."""
+    slow = replace(MOE.curriculum, min_iterations=50, max_iterations=50)  # level 2 still locked at the end
+    cfg = replace(MOE, iterations=2, curriculum=slow, adaptive_sampling=AdaptiveSamplingConfig(enabled=True))
+    motions, difficulty, features = level_files
+
+    def run():
+        return train_gmt(cfg, GMTConfig(), DomainRandConfig(), robot, motions, difficulty, tmp_path / "r",
+                         features_dir=features)
+
+    end, again = run(), run()
+    assert again["iterations_run"] == 0 and end["curriculum"]["level"] == 1
+    assert {r["clip_id"]: r["prob"] for r in end["sampling"]["hardest"]}["wave_0_b"] == 0.0  # not in the pool
+    for key in ("sampling", "curriculum", "routing", "trained"):
+        assert again[key] == end[key], key
+
+
 def test_stage_two_splits_the_run_and_releases_every_expert(robot, level_files, tmp_path):
     from phygile.gmt.curriculum import PostTrainingConfig
     from phygile.gmt.train import stage2_start, stage_chunks

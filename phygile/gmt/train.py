@@ -936,6 +936,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
             warm_up_normalizers(make_env(cfg.num_envs, cfg.seed + 20_000 + ranks.rank, cfg.stand_share, False),
                                 runner, NORMALIZER_WARMUP_ROLLOUTS * cfg.num_steps_per_env, cfg.device)
         freeze_normalizers(runner, stage_one_statistics(start))  # rollout `start` draws from the current pool
+        if start < stage2_start(cfg):  # the pool as the run left it, also when nothing is left to train (the report)
+            apply_curriculum(curriculum, start, env.sampler, groups, runner.alg.get_policy(), step=False)
     MetricsWriter.live_dir = None if live_dir is None else str(live_dir)
     MetricsWriter.resume = resume is not None
     MetricsWriter.history = {}

@@ -2,7 +2,7 @@
 # -CF / -CFM / PhyGile, two stages per variant of params.yaml's ablate_gmt, each train_gmt at the same budget, then
 # one table: ablate_gmt_stage_one@<v> trains up to where Stage II begins (Stage I: the level curriculum; the whole
 # run without Stage II), ablate_gmt@<v> resumes from its last checkpoint (Stage II) and evaluates. Not part of
-# `make pipeline` (five trackers: about 150 min on 2 cores): `make ablation`, or `dvc repro stages/ablation/dvc.yaml`.
+# `make pipeline` (five trackers: 70 min to 2.5 h on 2 cores): `make ablation`, or `dvc repro stages/ablation/dvc.yaml`.
 # Stages run in the project root (wdir) and read its params.yaml.
 vars:
   - ../../params.yaml:ablate_gmt
