@@ -17,12 +17,9 @@ from dataclasses import replace
 from phygile.core.distributed import Ranks, barrier
 from phygile.core.io import write_json
 from phygile.core.params import load_params, section
-from phygile.gmt.ablation import TRAIN_KEYS, AblationConfig, variant_train_params
-from phygile.gmt.config import GMTConfig
+from phygile.gmt.ablation import TRAIN_KEYS, variant_setup
 from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
 from phygile.gmt.train import continue_from, stage_one_config, train_gmt
-from phygile.robot import G1, G1Config
-from phygile.sim.randomization import DomainRandConfig
 from phygile.viz.routing import routing_heatmap
 from phygile.viz.sheet import save_png
 
@@ -41,13 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--routing", default=None, help="PNG of the per-level expert utilization (an MLP: one column)")
     a = ap.parse_args(argv)
     params = load_params(a.params)
-    abl = AblationConfig.from_params(section(params, "ablate_gmt"))
-    cfg = variant_train_params(section(params, "train_gmt"), abl, a.variant)
+    v = variant_setup(params, a.variant)
+    abl, cfg, gmt_cfg, dr_cfg, robot = v.ablation, v.train, v.gmt, v.domain_rand, v.robot
     eval_cfg = replace(TrackingEvalConfig.from_params(section(params, "eval_tracking")), split=abl.split,
                        mcap_clips=0)
-    gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
-    dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
-    robot = G1(G1Config.from_params(params.get("robot")))
     if Ranks.from_env().is_main:  # Stage II starts from Stage I's last checkpoint (and curves)
         live = None if a.live is None else (f"{a.stage_one}/live", a.live)
         continue_from(a.stage_one, a.out, stage_one_config(cfg).iterations - 1, live)

@@ -15,12 +15,9 @@ from pathlib import Path
 
 from phygile.core.distributed import Ranks
 from phygile.core.io import write_json
-from phygile.core.params import load_params, section
-from phygile.gmt.ablation import TRAIN_KEYS, AblationConfig, variant_train_params
-from phygile.gmt.config import GMTConfig
+from phygile.core.params import load_params
+from phygile.gmt.ablation import TRAIN_KEYS, variant_setup
 from phygile.gmt.train import stage_one_config, train_gmt
-from phygile.robot import G1, G1Config
-from phygile.sim.randomization import DomainRandConfig
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,14 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", default="data/processed/features", help="for the train/val/test split")
     ap.add_argument("--out", required=True, help="Stage I's folder (checkpoints, policy.pt, live, train.json)")
     a = ap.parse_args(argv)
-    params = load_params(a.params)
-    abl = AblationConfig.from_params(section(params, "ablate_gmt"))
-    cfg = stage_one_config(variant_train_params(section(params, "train_gmt"), abl, a.variant))
-    gmt_cfg = GMTConfig.from_params(section(params, "gmt"))
-    dr_cfg = DomainRandConfig.from_params(section(params, "domain_rand"))
-    robot = G1(G1Config.from_params(params.get("robot")))
-    out = Path(a.out)
-    train = train_gmt(cfg, gmt_cfg, dr_cfg, robot, a.motions, a.difficulty, out, live_dir=out / "live",
+    v = variant_setup(load_params(a.params), a.variant)
+    cfg, out = stage_one_config(v.train), Path(a.out)
+    train = train_gmt(cfg, v.gmt, v.domain_rand, v.robot, a.motions, a.difficulty, out, live_dir=out / "live",
                       features_dir=a.features)
     if not Ranks.from_env().is_main:
         return 0

@@ -19,8 +19,11 @@ import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
-from phygile.core.params import ParamsError, bounded, check_keys, from_params
+from phygile.core.params import ParamsError, bounded, check_keys, from_params, section
+from phygile.gmt.config import GMTConfig
 from phygile.gmt.train import GMTTrainConfig
+from phygile.robot import G1, G1Config
+from phygile.sim.randomization import DomainRandConfig
 
 #: train_gmt's metrics kept in a variant's files (timings are printed: a resumed run gives the same file)
 TRAIN_KEYS = ("baseline", "trained", "end_iteration", "num_clips", "curriculum", "post_training_from",
@@ -94,6 +97,26 @@ def variant_train_params(train_params: dict[str, Any], cfg: AblationConfig, name
         return GMTTrainConfig.from_params(p)
     except ParamsError as e:
         raise ParamsError(f"params {where}: {e}") from None
+
+
+@dataclass
+class VariantSetup:
+    """What both stages of a variant build from ``params.yaml`` (``ablate_gmt_stage_one@`` / ``ablate_gmt@``)."""
+
+    ablation: AblationConfig
+    train: GMTTrainConfig  # the variant's full run (Stage I and II)
+    gmt: GMTConfig
+    domain_rand: DomainRandConfig
+    robot: G1
+
+
+def variant_setup(params: dict[str, Any], name: str) -> VariantSetup:
+    """Validated configs of variant ``name`` (:func:`variant_train_params`) and the shared sections."""
+    abl = AblationConfig.from_params(section(params, "ablate_gmt"))
+    return VariantSetup(abl, variant_train_params(section(params, "train_gmt"), abl, name),
+                        GMTConfig.from_params(section(params, "gmt")),
+                        DomainRandConfig.from_params(section(params, "domain_rand")),
+                        G1(G1Config.from_params(params.get("robot"))))
 
 
 def _pct(a: dict[str, Any]) -> str:
