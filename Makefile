@@ -9,8 +9,12 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-# the test-only pins of requirements-dev.lock (hypothesis and what it needs); mutmut's are installed by `make mutate`
-TEST_PINS := $(shell sed -n '/^hypothesis==/p; /^sortedcontainers==/p' requirements-dev.lock)
+# the test-only pins of requirements-dev.lock (hypothesis, pytest-xdist and what they need); mutmut's are installed
+# by `make mutate`
+TEST_PINS := $(shell sed -n '/^hypothesis==/p; /^sortedcontainers==/p; /^pytest-xdist==/p; /^execnet==/p' \
+	requirements-dev.lock)
+# test workers (pytest-xdist): one per CPU core; each test file runs whole in one worker (its module fixtures once)
+TEST_WORKERS ?= auto
 
 .PHONY: install pipeline ablation test lint bench mutate clean
 
@@ -33,7 +37,7 @@ ablation: install
 	dvc repro stages/ablation/dvc.yaml
 
 test: install
-	@set +e; $(PY) -m pytest; rc=$$?; \
+	@set +e; $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
 lint: install

@@ -16,7 +16,8 @@ training steps/s at the paper's batch and window and the peak GPU memory, and DD
 (the paper file's ``perform`` DDIM steps and guidance, as in generate-simulate-select) at batch 1 and 32.
 
 Run on the GPU machine: ``bash bench/device_check.sh`` (installs carried wheels, then runs this). Also runs on the
-CPU at toy sizes (``--device cpu --envs 8 --iterations 1 --gen-steps 1 --gen-batch 2``; its test).
+CPU at toy sizes (``--device cpu --envs 4 --steps 2 --iterations 1 --rollout 4 --gen-steps 1 --gen-batch 2``;
+its test).
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ from phygile.sim.randomization import DomainRandConfig
 from phygile.sim.warp_backend import MujocoWarpSim
 
 
-def _rate(fn: Any, n: int, steps: int, device: str) -> float:
-    for _ in range(WARMUP):
+def _rate(fn: Any, n: int, steps: int, device: str, warmup: int = WARMUP) -> float:
+    for _ in range(warmup):
         fn()
     _sync(device)
     t0 = time.perf_counter()
@@ -124,7 +125,9 @@ def generator_rows(params: dict[str, Any], device: str, steps: int, batch: int |
     model.eval()
     for b in (1, 32):
         e, m = emb[:1].expand(b, -1, -1).contiguous(), tmask[:1].expand(b, -1).contiguous()
-        t = 1.0 / _rate(lambda e=e, m=m: model.sample(e, m, frames, steps=int(ddim), guidance=guidance), 1, 1, device)
+        # one call warms up: it is itself `ddim` denoiser passes
+        t = 1.0 / _rate(lambda e=e, m=m: model.sample(e, m, frames, steps=int(ddim), guidance=guidance), 1, 1, device,
+                        warmup=1)
         out[f"ddim_s_per_motion_b{b}"] = t / b
     out["ddim_steps"] = int(ddim)
     return out
@@ -137,6 +140,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--envs", type=int, nargs="+", default=[4096, 8192])
     ap.add_argument("--steps", type=int, default=50, help="timed control steps per physics row")
     ap.add_argument("--iterations", type=int, default=2, help="timed PPO iterations per loop row")
+    ap.add_argument("--rollout", type=int, default=None,
+                    help="control steps per env per PPO iteration (default: train_gmt.num_steps_per_env)")
     ap.add_argument("--gen-steps", type=int, default=20, help="timed generator training steps")
     ap.add_argument("--gen-batch", type=int, default=None, help="default: train_diffusion.batch_size")
     ap.add_argument("--gen-frames", type=int, default=None, help="default: train_diffusion.max_frames")
@@ -151,7 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     name = torch.cuda.get_device_name(args.device) if torch.device(args.device).type == "cuda" else "cpu"
     print(f"device {name}, torch {torch.__version__}, params {args.params}")
     base = GMTTrainConfig.from_params(section(params, "train_gmt"))
-    base = replace(base, device=args.device, backend="mujoco_warp", eval_steps=0)
+    base = replace(base, device=args.device, backend="mujoco_warp", eval_steps=0,
+                   num_steps_per_env=args.rollout or base.num_steps_per_env)
     print(f"{'envs':>6} {'raw':>10} {'sim':>10} {'sim/raw':>8} {'env':>10} {'env/raw':>8} {'loop':>10} {'loop/raw':>8}")
     for e in args.envs:
         t0 = time.perf_counter()

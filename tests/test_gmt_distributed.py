@@ -31,7 +31,7 @@ SCRIPT = textwrap.dedent("""
     from phygile.robot import G1
     from phygile.sim.randomization import DomainRandConfig
 
-    d, iterations = Path(sys.argv[1]), int(sys.argv[2])
+    d, runs = Path(sys.argv[1]), [int(n) for n in sys.argv[2:]]
     ranks = Ranks.from_env()
     robot = G1()
     data = d / f"data{ranks.rank}"  # each rank its own copy of the same clips
@@ -57,13 +57,17 @@ SCRIPT = textwrap.dedent("""
         first_reset.setdefault("start_frame", self.start_frame.clone())
 
     T.TrackingEnv.reset_envs = record_reset
-    cfg = T.GMTTrainConfig(num_envs=4, iterations=iterations, save_interval=1, num_steps_per_env=8, num_learning_epochs=1,
-                           num_mini_batches=2, actor_hidden_dims=(32,), critic_hidden_dims=(32,), eval_steps=4,
-                           nthread=1, stand_share=0.0)
-    T.train_gmt(cfg, GMTConfig(), DomainRandConfig(), robot, data / "motions.parquet", data / "difficulty.parquet",
-                d / "run")
-    torch.save({"actor": seen["actor"].state_dict(), "start_frame": first_reset["start_frame"],
-                "world": ranks.world_size}, d / f"rank{ranks.rank}_{iterations}.pt")
+    for iterations in runs:  # each run after the first resumes from the last one's checkpoints
+        first_reset.clear()
+        cfg = T.GMTTrainConfig(num_envs=4, iterations=iterations, save_interval=1, num_steps_per_env=8,
+                               num_learning_epochs=1, num_mini_batches=2, actor_hidden_dims=(32,),
+                               critic_hidden_dims=(32,), eval_steps=4, nthread=1, stand_share=0.0)
+        T.train_gmt(cfg, GMTConfig(), DomainRandConfig(), robot, data / "motions.parquet",
+                    data / "difficulty.parquet", d / "run")
+        written = sorted(p.name for p in (d / "run").rglob("*") if p.is_file())
+        torch.save({"actor": seen["actor"].state_dict(), "start_frame": first_reset["start_frame"],
+                    "world": ranks.world_size, "written": written}, d / f"rank{ranks.rank}_{iterations}.pt")
+        torch.distributed.barrier()  # the listing above is of this run only
 """)
 
 
@@ -83,23 +87,24 @@ def test_ranks_from_env(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built in")
 def test_two_gloo_ranks_agree_on_weights_and_only_rank0_writes(tmp_path: Path) -> None:
+    """One ``torchrun`` of two runs: 2 iterations, then a third resumed by both ranks from model_1 (rank 1 reads
+    rank 0's checkpoint)."""
     script = tmp_path / "ddp.py"
     script.write_text(SCRIPT)
+    out = torchrun(script, str(tmp_path), "2", "3")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
 
-    def run(iterations: int) -> tuple[dict, dict]:
-        out = torchrun(script, str(tmp_path), str(iterations))
-        assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    def ranks(iterations: int) -> tuple[dict, dict]:
         r0, r1 = (torch.load(tmp_path / f"rank{r}_{iterations}.pt", weights_only=True) for r in (0, 1))
         assert r0["world"] == r1["world"] == 2
         for name, w in r0["actor"].items():
             assert torch.equal(w, r1["actor"][name]), f"actor weight {name} differs between the ranks"
         return r0, r1
 
-    r0, r1 = run(2)
+    r0, r1 = ranks(2)
     assert not torch.equal(r0["start_frame"], r1["start_frame"])  # each rank its own envs (seed + rank)
-    ckpts = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("model_*.pt"))
-    assert ckpts == ["model_0.pt", "model_1.pt"] and (tmp_path / "run" / "policy.pt").is_file()
-    # resumed by both ranks from model_1 (rank 1 reads rank 0's checkpoint): one more iteration, still in step
-    a0, _ = run(3)
-    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("model_*.pt"))[-1] == "model_2.pt"
+    ckpts = [n for n in r0["written"] if n.startswith("model_")]
+    assert ckpts == ["model_0.pt", "model_1.pt"] and "policy.pt" in r0["written"]
+    a0, _ = ranks(3)  # resumed: one more iteration, still in step
+    assert [n for n in a0["written"] if n.startswith("model_")][-1] == "model_2.pt"
     assert any(not torch.equal(w, r0["actor"][k]) for k, w in a0["actor"].items())
