@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from phygile.core.rotations import yaw_quat
-from phygile.eval.checks import SIDE_PROMPTS, action_pass, action_values, longest_run, side_correct, side_score
+from phygile.eval.checks import (
+    SIDE_PROMPTS,
+    action_pass,
+    action_values,
+    ballistic,
+    longest_span,
+    side_correct,
+    side_score,
+)
 from phygile.features.layout import DIM, SLICES
 from phygile.gen.contact import (
     align_to_floor,
@@ -190,9 +198,10 @@ def test_side_prompts_cover_both_sides_of_every_kind():
 
 def test_action_values_jump_squat_walk(robot):
     q = _standing(robot, 60)
-    q[20:30, 2] += 0.1  # 10 frames (0.33 s at 30 fps) fully airborne
+    q[20:30, 2] += 0.1  # 10 frames (0.33 s at 30 fps) fully airborne, 0.1 m up (free fall: 0.136 m)
     v = action_values(robot, q, 30.0)
-    assert v["flight_s"] == pytest.approx(10 / 30) and action_pass("jump", v)
+    assert v["flight_s"] == pytest.approx(10 / 30) and v["flight_apex_m"] == pytest.approx(0.1)
+    assert action_pass("jump", v)
     q = _standing(robot, 60)
     q[:, 2] -= 0.25 * np.sin(np.linspace(0, np.pi, 60))
     v = action_values(robot, q, 30.0)
@@ -207,6 +216,32 @@ def test_action_values_jump_squat_walk(robot):
         action_pass("moonwalk", v)
 
 
-def test_longest_run():
-    assert longest_run(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == 3
-    assert longest_run(np.zeros(4, bool)) == 0
+def test_a_body_held_up_is_no_jump(robot):
+    """3 cm up for a whole second is airborne by the 2 cm rule but rises 0.03 m where free fall needs 1.2 m."""
+    q = _standing(robot, 60)
+    q[20:50, 2] += 0.03
+    v = action_values(robot, q, 30.0)
+    assert v["flight_s"] == pytest.approx(1.0) and v["flight_apex_m"] == pytest.approx(0.03)
+    assert not ballistic(v["flight_s"], v["flight_apex_m"]) and not action_pass("jump", v)
+    assert ballistic(0.3, 0.06) and not ballistic(0.3, 0.05)  # half of g·T²/8 = 0.0552 m
+
+
+def test_feet_on_their_toes_are_on_the_floor(robot):
+    """Both ankles pitched: the sole centres rise above 2 cm while a foot edge stays on the floor, no flight."""
+    from phygile.robot.floor import sole_points
+
+    q = _standing(robot, 30)
+    for side in ("left", "right"):
+        q[:, 7 + JOINT_NAMES.index(f"{side}_ankle_pitch_joint")] = robot.joint_limits[
+            JOINT_NAMES.index(f"{side}_ankle_pitch_joint"), 0]
+    q[:, 2] -= lowest_point(robot, forward_kinematics(robot, q[:1], with_geoms=True))[0]
+    kin = forward_kinematics(robot, q)
+    assert (sole_points(robot, kin.xpos, kin.xmat)[..., 2] > 0.02).all()  # the old rule's "flight"
+    assert action_values(robot, q, 30.0)["flight_s"] == 0.0
+
+
+def test_longest_span():
+    assert longest_span(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == (4, 7)
+    assert longest_span(np.array([1, 1, 0, 1, 1], bool)) == (0, 2)  # the first of equal runs
+    assert longest_span(np.array([0, 1, 1, 1], bool)) == (1, 4)
+    assert longest_span(np.zeros(4, bool)) == (0, 0)

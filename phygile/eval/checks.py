@@ -10,10 +10,15 @@ prompts by the sign of the displacement along the initial heading frame's y axis
 
 **Action checks** (one prompt family each, measured on the post-processed motion):
 
-* jump flight: longest run of frames with both sole points above ``flight_height`` (2 cm); passes when it
-  lasts ≥ ``flight_min_s`` (0.1 s);
-* squat: pelvis depth = start height − min height; return = (end height − min height) / depth;
-  passes with depth ≥ 0.15 m and return ≥ 0.5;
+* jump flight: longest run of frames in which the lowest collision point of each foot is above
+  ``flight_height`` (2 cm; a foot standing on its toes or heel is on the floor, whatever its sole centre
+  does); ``flight_apex_m`` = the pelvis's highest point in that run above its height in the frame before it
+  (take-off). Passes when the run lasts T ≥ ``flight_min_s`` (0.1 s) **and** is ballistic: an airborne body
+  rises g·T²/8 in free fall, and the apex must reach at least half of that (``BALLISTIC_SHARE``). Without the
+  second rule a body held 3 cm up for a second, with no push-off and no fall (seen in post-processed output
+  whose contact channels went off while the feet stayed put), would count as a one-second jump;
+* squat: pelvis depth = start height − min height; return = (end height − min height) / depth, clipped to
+  [0, 1]; passes with depth ≥ 0.15 m and return ≥ 0.5;
 * walk: displacement along the initial heading (m); passes with ≥ 0.5 m;
 * turn: total heading change (deg, + = left); passes with |angle| ≥ 45° on the named side.
 """
@@ -25,9 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from phygile.core.rotations import quat_rotate, quat_yaw, yaw_quat
-from phygile.robot.floor import sole_points
+from phygile.robot.contact import surface_sets
 from phygile.robot.g1 import G1, ROOT_BODY
-from phygile.robot.kinematics import forward_kinematics
+from phygile.robot.kinematics import forward_kinematics, lowest_point
+
+GRAVITY = 9.81  # m/s²
+BALLISTIC_SHARE = 0.5  # the share of the free-fall apex g·T²/8 a flight of T seconds must reach
 
 
 @dataclass(frozen=True)
@@ -102,33 +110,44 @@ def side_correct(robot: G1, qpos: np.ndarray, prompt: SidePrompt) -> bool:
     return s > 0 if prompt.side == "left" else s < 0
 
 
-def longest_run(mask: np.ndarray) -> int:
-    best = run = 0
-    for v in np.asarray(mask, dtype=bool):
-        run = run + 1 if v else 0
-        best = max(best, run)
+def longest_span(mask: np.ndarray) -> tuple[int, int]:
+    """[start, stop) of the first longest run of True ((0, 0) when there is none)."""
+    best, start = (0, 0), None
+    for t, v in enumerate([*np.asarray(mask, dtype=bool), False]):
+        if v and start is None:
+            start = t
+        elif not v and start is not None:
+            if t - start > best[1] - best[0]:
+                best = (start, t)
+            start = None
     return best
 
 
 def action_values(robot: G1, qpos: np.ndarray, fps: float, flight_height: float = 0.02) -> dict[str, float]:
-    """Every action figure of one motion (flight s, squat depth/return, walk m, turn deg)."""
-    kin = forward_kinematics(robot, qpos)
-    soles = sole_points(robot, kin.xpos, kin.xmat)
-    flight = longest_run((soles[..., 2] > flight_height).all(axis=1)) / fps
+    """Every action figure of one motion (flight s and apex m, squat depth/return, walk m, turn deg)."""
+    kin = forward_kinematics(robot, qpos, with_geoms=True)
+    feet = np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)  # (T, 2)
+    a, b = longest_span((feet > flight_height).all(axis=1))
     z = qpos[:, 2]
+    apex = float(z[a:b].max() - z[max(a - 1, 0)]) if b > a else 0.0
     depth = float(z[0] - z.min())
-    ret = float((z[-1] - z.min()) / depth) if depth > 1e-6 else 0.0
+    ret = float(np.clip((z[-1] - z.min()) / depth, 0.0, 1.0)) if depth > 1e-6 else 0.0
     d = qpos[-1, :3] - qpos[0, :3]
     forward = float(quat_rotate(yaw_quat(-heading(qpos)[0]), d)[0])
     h = heading(qpos)
-    return {"flight_s": float(flight), "squat_depth_m": depth, "squat_return": ret, "walk_m": forward,
-            "turn_deg": float(np.degrees(h[-1] - h[0]))}
+    return {"flight_s": (b - a) / fps, "flight_apex_m": apex, "squat_depth_m": depth, "squat_return": ret,
+            "walk_m": forward, "turn_deg": float(np.degrees(h[-1] - h[0]))}
+
+
+def ballistic(flight_s: float, apex_m: float) -> bool:
+    """Whether a flight of ``flight_s`` seconds rose at least ``BALLISTIC_SHARE`` of the free-fall apex."""
+    return apex_m >= BALLISTIC_SHARE * GRAVITY * flight_s**2 / 8.0
 
 
 def action_pass(family: str, v: dict[str, float], flight_min_s: float = 0.1) -> bool:
     """The pass rule of each action family (module docstring)."""
     if family == "jump":
-        return v["flight_s"] >= flight_min_s
+        return v["flight_s"] >= flight_min_s and ballistic(v["flight_s"], v["flight_apex_m"])
     if family == "squat":
         return v["squat_depth_m"] >= 0.15 and v["squat_return"] >= 0.5
     if family == "walk":

@@ -206,7 +206,8 @@ COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r
 PHYS_COLUMNS = (("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
                 ("skating_ratio", "Skating ↓"))
 SIDE_KINDS = ("hand", "foot", "knee", "turn", "lateral", "all")
-ACTION_COLUMNS = (("jump", "flight_s", "Jump: flight (s)"), ("squat", "squat_depth_m", "Squat: depth (m)"),
+ACTION_COLUMNS = (("jump", "flight_s", "Jump: flight (s)"), ("jump", "flight_apex_m", "Jump: apex (m)"),
+                  ("squat", "squat_depth_m", "Squat: depth (m)"),
                   ("squat", "squat_return", "Squat: return"), ("walk", "walk_m", "Walk: forward (m)"),
                   ("turn_left", "turn_deg", "Turn left (°)"), ("turn_right", "turn_deg", "Turn right (°)"))
 
