@@ -127,6 +127,36 @@ def test_leg_ik_pins_stance_feet(robot):
     assert np.allclose(out[:, 7:][:, legless], q[:, 7:][:, legless])
 
 
+def _feet_low(robot, q):
+    from phygile.robot.contact import surface_sets
+
+    kin = forward_kinematics(robot, q, with_geoms=True)
+    return np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)  # (T, 2)
+
+
+def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
+    """The contact flag comes on while the left foot is still 2–3 cm up (a landing): pinning its first frame
+    held it there for the whole stance run; the post-processing plants it on the floor where it comes down."""
+    q = _standing(robot, 30)
+    bend = np.clip(1.0 - np.arange(30) / 6.0, 0.0, None) * 0.6  # knee bent at first, straight from frame 6
+    for name, k in (("left_knee_joint", 1.0), ("left_hip_pitch_joint", -0.5), ("left_ankle_pitch_joint", -0.5)):
+        q[:, 7 + JOINT_NAMES.index(name)] += k * bend
+    low = _feet_low(robot, q)
+    assert low[0, 0] > 0.015 and np.abs(low[6:]).max() < 1e-6  # the premise: lifted, then down
+    stance = np.ones((30, 2), bool)
+    from phygile.robot.contact import lift_above_floor
+
+    held, _ = lift_above_floor(robot, pin_stance_feet(robot, align_to_floor(robot, q, stance)[0], stance,
+                                                      plant="start"))
+    assert _feet_low(robot, held)[6:].max() > 0.01  # the first frame's sole height held: a foot floats
+    out = _feet_low(robot, make_contact_consistent(robot, q, _feats(stance)).qpos)
+    assert np.abs(out[:, 0]).max() < 1e-6  # the left foot on the floor from its first stance frame
+    assert np.abs(out[6:]).max() < 1e-6  # and both once it is down (while it is still tilted, frames 0-5,
+    assert out[:6, 1].max() < 0.01  # the pinned sole point does not flatten it: its toe lifts the body < 1 cm)
+    with pytest.raises(ValueError, match="plant"):
+        pin_stance_feet(robot, q, stance, plant="first")
+
+
 def test_make_contact_consistent_output_is_clean(robot):
     q = _standing(robot, 30)
     q[:, 0] = np.arange(30) * 0.03

@@ -12,10 +12,13 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
   the floor in any frame (the shift is raised where it would be);
 * **stance-foot sliding**: damped least-squares IK on the six leg joints pins each stance foot's sole point
-  to where it was at the start of its stance run (joint limits respected; the joint offsets fade out over
-  ``blend`` frames after lift-off). When the generated root has moved so far that the leg cannot reach the
-  pinned point (IK residual > ``max_residual``), the foot is re-planted where the motion puts it: one
-  visible re-plant instead of a slide through the whole run, and the root path keeps its locomotion.
+  where the foot is lowest in its stance run, put on the floor (``plant="floor"``: the contact channels often
+  switch on while a landing foot is still coming down, and pinning the first frame held it there, up to 4 cm
+  above the floor for the whole run, even on ground-truth walks); joint limits respected; the joint offsets
+  fade out over ``blend`` frames after lift-off. When the generated root has moved so far that the leg cannot
+  reach the pinned point (IK residual > ``max_residual``), the foot is re-planted where the motion puts it (on
+  the floor): one visible re-plant instead of a slide through the whole run, and the root path keeps its
+  locomotion.
 * optionally (``root_from_feet``) the root's horizontal path is first re-integrated from the stance feet
   (root displacement corrected by the mean slide of the stance soles). Off by default: with the CPU-budget
   generator it erased locomotion (a "walks forward" prompt: 0.5 m raw → ≈ 0 m), because its stance legs
@@ -66,6 +69,6 @@ def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: 
     q, slid = remove_foot_sliding(robot, qpos, stance) if root_from_feet else (np.array(qpos, np.float64), 0.0)
     q, shift = align_to_floor(robot, q, stance)
     if ik:
-        q, lift = lift_above_floor(robot, pin_stance_feet(robot, q, stance))
+        q, lift = lift_above_floor(robot, pin_stance_feet(robot, q, stance, plant="floor"))
         shift = shift + lift
     return ContactResult(q, stance, shift, slid)

@@ -9,9 +9,12 @@ right, in the order of :data:`phygile.robot.floor.FOOT_BODIES`.
   the shift is interpolated linearly, so a jump keeps its own height profile; no point of the body may be
   below the floor in any frame (the shift is raised where it would be);
 * **stance-foot pinning** (:func:`pin_stance_feet`): damped least-squares IK on the six leg joints holds each
-  stance foot's sole point where it was at the start of its stance run (joint limits respected; the joint
-  offsets fade out over ``blend`` frames after lift-off); when the leg cannot reach (IK residual >
-  ``max_residual``), the foot is re-planted where the motion puts it;
+  stance foot's sole point at one place per stance run (joint limits respected; the joint offsets fade out
+  over ``blend`` frames after lift-off): with ``plant="start"`` where it was in the run's first frame, with
+  ``plant="floor"`` where the foot is lowest in the run, lowered until the foot's lowest collision point is at
+  z = 0 (a contact that begins while the foot is still coming down, as generated landings do, holds the foot
+  on the floor, not above it). When the leg cannot reach (IK residual > ``max_residual``), the foot is
+  re-planted where the motion puts it (on the floor with ``plant="floor"``);
 * **root from feet** (:func:`remove_foot_sliding`): the root's horizontal path re-integrated so stance soles
   do not move.
 """
@@ -19,6 +22,7 @@ right, in the order of :data:`phygile.robot.floor.FOOT_BODIES`.
 from __future__ import annotations
 
 import weakref
+from typing import Any
 
 import numpy as np
 
@@ -88,16 +92,33 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
-def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
-                    damping: float = 1e-3, tol: float = 1e-5, max_residual: float = 0.02) -> np.ndarray:
-    """Leg IK: each stance foot's sole point held at its position in the first frame of its stance run
-    (re-planted where the motion puts it when the leg cannot reach within ``max_residual`` m)."""
+def _sole_point(m: Any, d: Any, qpos: np.ndarray, body: int) -> np.ndarray:
+    """The sole point of ``body`` at ``qpos`` (``mj_kinematics`` on ``d``, which is left at that pose)."""
     import mujoco
 
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    return d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+
+
+def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
+                    damping: float = 1e-3, tol: float = 1e-5, max_residual: float = 0.02,
+                    plant: str = "start") -> np.ndarray:
+    """Leg IK: each stance foot's sole point held at one place per stance run, chosen by ``plant`` (module
+    docstring): ``"start"`` its first frame, ``"floor"`` its lowest frame put on the floor (re-planted where
+    the motion puts it when the leg cannot reach within ``max_residual`` m)."""
+    import mujoco
+
+    if plant not in ("start", "floor"):
+        raise ValueError(f"pin_stance_feet: plant must be 'start' or 'floor', not {plant!r}")
     m = robot.model
     d = mujoco.MjData(m)
     qpos = np.array(qpos, dtype=np.float64)
     out = qpos.copy()
+    low = np.zeros((len(qpos), len(FOOT_BODIES)))  # each foot's lowest collision point ("floor" only)
+    if plant == "floor" and len(qpos):
+        kin = forward_kinematics(robot, qpos, with_geoms=True)
+        low = np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)
     jacp = np.zeros((3, m.nv))
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     for side, body_name in enumerate(FOOT_BODIES):
@@ -108,9 +129,8 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int 
         qcols, vcols = robot.qpos_adr[joints], robot.dof_adr[joints]
         offsets = np.zeros((len(qpos), len(joints)))
         for start, stop in _runs(stance[:, side]):
-            d.qpos[:] = out[start]
-            mujoco.mj_kinematics(m, d)
-            target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+            ref = start + int(np.argmin(low[start:stop, side])) if plant == "floor" else start
+            target = _sole_point(m, d, out[ref], body) - [0.0, 0.0, low[ref, side]]
             for t in range(start, stop):
                 d.qpos[:] = out[t]
                 err = np.zeros(3)
@@ -126,9 +146,7 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int 
                     dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err)
                     d.qpos[qcols] = np.clip(d.qpos[qcols] + dq, lo[joints], hi[joints])
                 if np.linalg.norm(err) > max_residual:  # out of reach: re-plant the foot where it is now
-                    d.qpos[:] = out[t]
-                    mujoco.mj_kinematics(m, d)
-                    target = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
+                    target = _sole_point(m, d, out[t], body) - [0.0, 0.0, low[t, side]]
                 offsets[t] = d.qpos[qcols] - out[t, qcols]
             for k in range(1, blend + 1):  # fade the correction out after lift-off
                 if stop - 1 + k < len(qpos) and not stance[stop - 1 + k, side]:
