@@ -21,6 +21,7 @@ from phygile.gen.contact import (
     remove_foot_sliding,
     stance_from_features,
 )
+from phygile.robot.contact import foot_lowest_points
 from phygile.robot.floor import floor_metrics, sole_points
 from phygile.robot.g1 import JOINT_NAMES
 from phygile.robot.kinematics import forward_kinematics, lowest_point
@@ -58,7 +59,7 @@ def test_sunk_stance_is_lifted_to_the_floor(robot):
     q = _standing(robot)
     q[:, 2] -= 0.05 + 0.01 * np.sin(np.arange(len(q)))  # 4–6 cm into the floor
     stance = np.ones((len(q), 2), bool)
-    out, shift = align_to_floor(robot, q, stance)
+    out, shift, _ = align_to_floor(robot, q, stance)
     assert np.allclose(shift, 0.05 + 0.01 * np.sin(np.arange(len(q))), atol=1e-9)
     m = floor_metrics(robot, out, 30.0)
     assert m.penetration_mm < 1e-6 and m.floating_mm < 1e-6
@@ -71,7 +72,7 @@ def test_flight_keeps_its_height_profile(robot):
     q[:, 2] += hop - 0.03  # whole clip 3 cm too low, with a 15 cm hop
     stance = np.ones((30, 2), bool)
     stance[10:20] = False
-    out, shift = align_to_floor(robot, q, stance)
+    out, shift, _ = align_to_floor(robot, q, stance)
     assert np.allclose(shift, 0.03, atol=1e-9)  # interpolated through the flight, not flattened
     assert np.isclose(out[15, 2] - out[0, 2], hop[15], atol=1e-9)
 
@@ -79,7 +80,7 @@ def test_flight_keeps_its_height_profile(robot):
 def test_no_contact_rests_on_floor_and_nothing_goes_below(robot):
     q = _standing(robot, 10)
     q[:, 2] += 0.2
-    out, _ = align_to_floor(robot, q, np.zeros((10, 2), bool))
+    out, _, _ = align_to_floor(robot, q, np.zeros((10, 2), bool))
     z = lowest_point(robot, forward_kinematics(robot, out, with_geoms=True))
     assert np.allclose(z, 0.0, atol=1e-9)
 
@@ -128,10 +129,7 @@ def test_leg_ik_pins_stance_feet(robot):
 
 
 def _feet_low(robot, q):
-    from phygile.robot.contact import surface_sets
-
-    kin = forward_kinematics(robot, q, with_geoms=True)
-    return np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)  # (T, 2)
+    return foot_lowest_points(robot, forward_kinematics(robot, q, with_geoms=True))  # (T, 2)
 
 
 def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
@@ -153,8 +151,26 @@ def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
     assert np.abs(out[:, 0]).max() < 1e-6  # the left foot on the floor from its first stance frame
     assert np.abs(out[6:]).max() < 1e-6  # and both once it is down (while it is still tilted, frames 0-5,
     assert out[:6, 1].max() < 0.01  # the pinned sole point does not flatten it: its toe lifts the body < 1 cm)
+    aligned, _, low = align_to_floor(robot, q, stance)
+    assert np.allclose(low, _feet_low(robot, aligned))  # align_to_floor's foot heights are the aligned motion's
+    assert np.allclose(pin_stance_feet(robot, aligned, stance, plant="floor", low=low),
+                       pin_stance_feet(robot, aligned, stance, plant="floor"), atol=1e-6)  # up to ties on the floor
+    with pytest.raises(ValueError, match="low has shape"):
+        pin_stance_feet(robot, aligned, stance, plant="floor", low=low[1:])
     with pytest.raises(ValueError, match="plant"):
         pin_stance_feet(robot, q, stance, plant="first")
+
+
+def test_stance_offsets_fade_in_and_out():
+    from phygile.robot.contact import _fade, runs
+
+    stance = np.array([0, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0, 0, 0, 0], bool)
+    off = np.where(stance, np.array([0, 0, 0, 0, 4, 4, 0, 0, 8, 8, 0, 0, 0, 0], float), 0.0)[:, None]
+    out = _fade(off, stance, runs(stance), blend=3)[:, 0]
+    assert np.allclose(out[:4], [0.0, 1.0, 2.0, 3.0])  # fades in before touch-down (weights 1/4, 2/4, 3/4)
+    assert np.allclose(out[10:], [6.0, 4.0, 2.0, 0.0])  # and out after lift-off
+    assert np.allclose(out[6:8], [3.0, 2.0])  # a gap within reach of both runs keeps the fade-out
+    assert np.array_equal(out[stance], off[stance, 0])  # stance frames untouched
 
 
 def test_make_contact_consistent_output_is_clean(robot):

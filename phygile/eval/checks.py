@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from phygile.core.rotations import quat_rotate, quat_yaw, yaw_quat
-from phygile.robot.contact import surface_sets
+from phygile.robot.contact import foot_lowest_points, runs
 from phygile.robot.g1 import G1, ROOT_BODY
-from phygile.robot.kinematics import forward_kinematics, lowest_point
+from phygile.robot.kinematics import forward_kinematics
 
 GRAVITY = 9.81  # m/s²
 BALLISTIC_SHARE = 0.5  # the share of the free-fall apex g·T²/8 a flight of T seconds must reach
@@ -112,22 +112,13 @@ def side_correct(robot: G1, qpos: np.ndarray, prompt: SidePrompt) -> bool:
 
 def longest_span(mask: np.ndarray) -> tuple[int, int]:
     """[start, stop) of the first longest run of True ((0, 0) when there is none)."""
-    best, start = (0, 0), None
-    for t, v in enumerate([*np.asarray(mask, dtype=bool), False]):
-        if v and start is None:
-            start = t
-        elif not v and start is not None:
-            if t - start > best[1] - best[0]:
-                best = (start, t)
-            start = None
-    return best
+    return max(runs(mask), key=lambda r: r[1] - r[0], default=(0, 0))
 
 
 def action_values(robot: G1, qpos: np.ndarray, fps: float, flight_height: float = 0.02) -> dict[str, float]:
     """Every action figure of one motion (flight s and apex m, squat depth/return, walk m, turn deg)."""
     kin = forward_kinematics(robot, qpos, with_geoms=True)
-    feet = np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)  # (T, 2)
-    a, b = longest_span((feet > flight_height).all(axis=1))
+    a, b = longest_span((foot_lowest_points(robot, kin) > flight_height).all(axis=1))
     z = qpos[:, 2]
     apex = float(z[a:b].max() - z[max(a - 1, 0)]) if b > a else 0.0
     depth = float(z[0] - z.min())

@@ -135,7 +135,7 @@ def retarget_clip(human: HumanMotion, rt: Retargeter, cleanup: CleanupConfig, ga
     feet_in = foot_points(human, rt.jmap.feet, scale)
     stance = detect_stance(feet_in, human.fps, cleanup.stance_height, cleanup.stance_speed)
     solved = rt.solve(human, stance, scale)
-    q, shift = align_to_floor(robot, solved.qpos, stance)
+    q, shift, _ = align_to_floor(robot, solved.qpos, stance)
     if cleanup.pin_feet:
         q = pin_stance_feet(robot, q, stance)
     q, _ = lift_above_floor(robot, q)
