@@ -233,7 +233,7 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
         cells = [c for k, _ in PHYS_COLUMNS for c in (_cell(row.get(k)), _cell(row.get(f"post_{k}")))]
         lines.append(f"| {labels.get(name, name)} | " + " | ".join(cells) + " |")
     sides = result.get("side_accuracy", {})
-    p_seeds = result["protocol"].get("check_seeds", result["protocol"]["seeds"])
+    p_seeds = result["protocol"]["check_seeds"]
     if sides:
         lines += ["", f"Side accuracy (named limb / direction wins; fixed prompt set × {p_seeds} seeds):", "",
                   "| Method | " + " | ".join(SIDE_KINDS) + " |", "|" + "---|" * (len(SIDE_KINDS) + 1)]
