@@ -18,7 +18,7 @@ right, in the order of :data:`phygile.robot.floor.FOOT_BODIES`.
   ``max_residual``), the foot is re-planted where the motion puts it (on the floor with ``plant="floor"``).
   The retargeter keeps ``"start"``: on round trips of real G1 clips, ``"floor"`` lowered tilted stance feet
   with a position-only task, the IK turned them, their toes went through the floor, and the whole body was
-  lifted (mean joint error 0.021 → 0.033 rad on six G1 Moves clips; docs/retarget.md);
+  lifted (mean joint error 0.021 → 0.031 rad on six G1 Moves round trips; docs/retarget.md);
 * **root from feet** (:func:`remove_foot_sliding`): the root's horizontal path re-integrated so stance soles
   do not move.
 """
