@@ -23,8 +23,7 @@ def test_device_check_runs_at_toy_size_on_the_cpu(capsys: pytest.CaptureFixture[
     finally:
         sys.path.remove(str(BENCH))
     device_check.main(["--device", "cpu", "--envs", "4", "--steps", "2", "--iterations", "1", "--rollout", "4",
-                       "--gen-steps", "1",
-                       "--gen-batch", "2", "--gen-frames", "16", "--params", "params.yaml"])
+                       "--gen-steps", "1", "--gen-batch", "2", "--gen-frames", "16", "--params", "params.yaml"])
     out = capsys.readouterr().out
     row = re.search(r"^\s+4((?:\s+[\d.]+(?:\s+\(\d+ s\))?)+)", out, re.M)
     assert row, out

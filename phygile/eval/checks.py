@@ -123,9 +123,8 @@ def action_values(robot: G1, qpos: np.ndarray, fps: float, flight_height: float 
     apex = float(z[a:b].max() - z[max(a - 1, 0)]) if b > a else 0.0
     depth = float(z[0] - z.min())
     ret = float(np.clip((z[-1] - z.min()) / depth, 0.0, 1.0)) if depth > 1e-6 else 0.0
-    d = qpos[-1, :3] - qpos[0, :3]
-    forward = float(quat_rotate(yaw_quat(-heading(qpos)[0]), d)[0])
     h = heading(qpos)
+    forward = float(quat_rotate(yaw_quat(-h[0]), qpos[-1, :3] - qpos[0, :3])[0])
     return {"flight_s": (b - a) / fps, "flight_apex_m": apex, "squat_depth_m": depth, "squat_return": ret,
             "walk_m": forward, "turn_deg": float(np.degrees(h[-1] - h[0]))}
 

@@ -16,10 +16,10 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
   switch on while a landing foot is still coming down, and pinning the first frame held it there, up to 4 cm
   above the floor for the whole run, even on ground-truth walks); joint limits respected; the joint offsets
   fade in over ``blend`` frames before touch-down and out over ``blend`` frames after lift-off (without the
-  fade-in, a foot flagged early jumped to its landing spot in one frame). When the generated root has moved so far that
-  the leg cannot reach the pinned point (IK residual > ``max_residual``), the foot is re-planted where the
-  motion puts it (on the floor): one visible re-plant instead of a slide through the whole run, and the root
-  path keeps its locomotion.
+  fade-in, a foot flagged early jumped to its landing spot in one frame). When the generated root has moved
+  so far that the leg cannot reach the pinned point (IK residual > ``max_residual``), the foot is re-planted
+  where the motion puts it (on the floor): one visible re-plant instead of a slide through the whole run, and
+  the root path keeps its locomotion.
 * optionally (``root_from_feet``) the root's horizontal path is first re-integrated from the stance feet
   (root displacement corrected by the mean slide of the stance soles). Off by default: with the CPU-budget
   generator it erased locomotion (a "walks forward" prompt: 0.5 m raw → ≈ 0 m), because its stance legs
