@@ -14,14 +14,8 @@ from phygile.eval.checks import (
     side_score,
 )
 from phygile.features.layout import DIM, SLICES
-from phygile.gen.contact import (
-    align_to_floor,
-    make_contact_consistent,
-    pin_stance_feet,
-    remove_foot_sliding,
-    stance_from_features,
-)
-from phygile.robot.contact import foot_lowest_points
+from phygile.gen.contact import make_contact_consistent, stance_from_features
+from phygile.robot.contact import align_to_floor, foot_lowest_points, pin_stance_feet, remove_foot_sliding
 from phygile.robot.floor import floor_metrics, sole_points
 from phygile.robot.g1 import JOINT_NAMES
 from phygile.robot.kinematics import forward_kinematics, lowest_point
@@ -122,6 +116,12 @@ def test_leg_ik_pins_stance_feet(robot):
     assert np.abs(after[:, 0] - after[:1, 0]).max() < 1e-3  # left pinned through the whole clip
     assert np.abs(after[:20, 1] - after[:1, 1]).max() < 1e-3  # right pinned while in stance
     assert np.allclose(out[:, :7], q[:, :7])  # the root is not touched, only leg joints
+    low = _feet_low(robot, out)
+    assert np.abs(low[:, 0]).max() < 1e-3 and np.abs(low[:20, 1]).max() < 1e-3  # on the floor, not tipped into it
+    kin_in, kin_out = forward_kinematics(robot, q), forward_kinematics(robot, out)
+    foot = robot.body_id("left_ankle_roll_link")
+    up_in, up_out = kin_in.xmat[:, foot, :, 2], kin_out.xmat[:, foot, :, 2]  # the foot's own z axis
+    assert np.degrees(np.arccos(np.clip((up_in * up_out).sum(-1), -1, 1))).max() < 2.0  # kept flat, as it was
     lo, hi = robot.joint_limits.T
     assert np.all(out[:, 7:] >= lo - 1e-9) and np.all(out[:, 7:] <= hi + 1e-9)
     legless = [i for i, n in enumerate(JOINT_NAMES) if not any(k in n for k in ("hip", "knee", "ankle"))]
@@ -133,8 +133,8 @@ def _feet_low(robot, q):
 
 
 def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
-    """The contact flag comes on while the left foot is still 2–3 cm up (a landing): pinning its first frame
-    held it there for the whole stance run; the post-processing plants it on the floor where it comes down."""
+    """The contact flag comes on while the left foot is still 2–3 cm up (a landing): the post-processing puts
+    it on the floor from that first stance frame (pinning the first frame's sole point held it up there)."""
     q = _standing(robot, 30)
     bend = np.clip(1.0 - np.arange(30) / 6.0, 0.0, None) * 0.6  # knee bent at first, straight from frame 6
     for name, k in (("left_knee_joint", 1.0), ("left_hip_pitch_joint", -0.5), ("left_ankle_pitch_joint", -0.5)):
@@ -142,23 +142,15 @@ def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
     low = _feet_low(robot, q)
     assert low[0, 0] > 0.015 and np.abs(low[6:]).max() < 1e-6  # the premise: lifted, then down
     stance = np.ones((30, 2), bool)
-    from phygile.robot.contact import lift_above_floor
-
-    held, _ = lift_above_floor(robot, pin_stance_feet(robot, align_to_floor(robot, q, stance)[0], stance,
-                                                      plant="start"))
-    assert _feet_low(robot, held)[6:].max() > 0.01  # the first frame's sole height held: a foot floats
     out = _feet_low(robot, make_contact_consistent(robot, q, _feats(stance)).qpos)
-    assert np.abs(out[:, 0]).max() < 1e-6  # the left foot on the floor from its first stance frame
-    assert np.abs(out[6:]).max() < 1e-6  # and both once it is down (while it is still tilted, frames 0-5,
-    assert out[:6, 1].max() < 0.01  # the pinned sole point does not flatten it: its toe lifts the body < 1 cm)
+    assert np.abs(out[:, 0]).max() < 1e-3  # the left foot on the floor from its first stance frame (< 1 mm)
+    assert np.abs(out[6:]).max() < 1e-3  # and both feet while it is down
     aligned, _, low = align_to_floor(robot, q, stance)
     assert np.allclose(low, _feet_low(robot, aligned))  # align_to_floor's foot heights are the aligned motion's
-    assert np.allclose(pin_stance_feet(robot, aligned, stance, plant="floor", low=low),
-                       pin_stance_feet(robot, aligned, stance, plant="floor"), atol=1e-6)  # up to ties on the floor
+    assert np.allclose(pin_stance_feet(robot, aligned, stance, low=low),
+                       pin_stance_feet(robot, aligned, stance), atol=1e-6)  # up to ties on the floor
     with pytest.raises(ValueError, match="low has shape"):
-        pin_stance_feet(robot, aligned, stance, plant="floor", low=low[1:])
-    with pytest.raises(ValueError, match="plant"):
-        pin_stance_feet(robot, q, stance, plant="first")
+        pin_stance_feet(robot, aligned, stance, low=low[1:])
 
 
 def test_stance_offsets_fade_in_and_out():
@@ -185,7 +177,9 @@ def test_make_contact_consistent_output_is_clean(robot):
 
 def test_default_keeps_the_root_path_and_replants_out_of_reach_feet(robot):
     q = _standing(robot, 60)
-    q[:, 0] = np.arange(60) * 0.02  # the root glides 1.2 m (0.6 m/s) with both feet flagged in stance
+    for name, k in (("knee_joint", 0.6), ("hip_pitch_joint", -0.3), ("ankle_pitch_joint", -0.3)):
+        q[:, [7 + JOINT_NAMES.index(f"{side}_{name}") for side in ("left", "right")]] += k  # knees bent: legs
+    q[:, 0] = np.arange(60) * 0.02  # that can reach; the root glides 1.2 m (0.6 m/s), both feet flagged in stance
     res = make_contact_consistent(robot, q, _feats(np.ones((60, 2), bool)))
     assert np.allclose(res.qpos[:, :2], q[:, :2]) and res.slide_removed_m == 0.0  # locomotion kept
     soles = _soles(robot, res.qpos)

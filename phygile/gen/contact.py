@@ -11,15 +11,16 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
   collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
   the floor in any frame (the shift is raised where it would be);
-* **stance-foot sliding**: damped least-squares IK on the six leg joints pins each stance foot's sole point
-  where the foot is lowest in its stance run, put on the floor (``plant="floor"``: the contact channels often
-  switch on while a landing foot is still coming down, and pinning the first frame held it there, up to 4 cm
-  above the floor for the whole run, even on ground-truth walks); joint limits respected; the joint offsets
-  fade in over ``blend`` frames before touch-down and out over ``blend`` frames after lift-off (without the
-  fade-in, a foot flagged early jumped to its landing spot in one frame). When the generated root has moved
-  so far that the leg cannot reach the pinned point (IK residual > ``max_residual``), the foot is re-planted
-  where the motion puts it (on the floor): one visible re-plant instead of a slide through the whole run, and
-  the root path keeps its locomotion.
+* **stance-foot sliding**: damped least-squares IK on the six leg joints puts each stance foot's lowest
+  point on the floor in every stance frame and holds its sole point's xy where the foot is lowest in its
+  stance run, the foot's orientation kept near the generated one (:func:`phygile.robot.contact.pin_stance_feet`:
+  the contact channels often switch on while a landing foot is still coming down, and pinning the first
+  frame held it there, up to 4 cm above the floor for the whole run, even on ground-truth walks); joint
+  limits respected; the joint offsets fade in over ``blend`` frames before touch-down and out over ``blend``
+  frames after lift-off (without the fade-in, a foot flagged early jumped to its landing spot in one frame).
+  When the generated root has moved so far that the leg cannot reach the pinned point (IK residual >
+  ``max_residual``), the foot is re-planted where the motion puts it: one visible re-plant instead of a
+  slide through the whole run, and the root path keeps its locomotion.
 * optionally (``root_from_feet``) the root's horizontal path is first re-integrated from the stance feet
   (root displacement corrected by the mean slide of the stance soles). Off by default: with the CPU-budget
   generator it erased locomotion (a "walks forward" prompt: 0.5 m raw → ≈ 0 m), because its stance legs
@@ -36,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phygile.features.layout import SLICES
-from phygile.robot.contact import align_to_floor, lift_above_floor, pin_stance_feet, remove_foot_sliding
+from phygile.robot.contact import plant_on_floor, remove_foot_sliding
 from phygile.robot.g1 import G1
 
 
@@ -68,8 +69,5 @@ def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: 
     if len(stance) != len(qpos):
         raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
     q, slid = remove_foot_sliding(robot, qpos, stance) if root_from_feet else (np.array(qpos, np.float64), 0.0)
-    q, shift, low = align_to_floor(robot, q, stance)
-    if ik:
-        q, lift = lift_above_floor(robot, pin_stance_feet(robot, q, stance, plant="floor", low=low))
-        shift = shift + lift
+    q, shift = plant_on_floor(robot, q, stance, pin=ik)
     return ContactResult(q, stance, shift, slid)

@@ -26,7 +26,7 @@ from phygile.core.params import bounded, from_params
 from phygile.data.motion import MotionClip
 from phygile.retarget.human import HumanMotion
 from phygile.retarget.solver import Retargeter
-from phygile.robot.contact import align_to_floor, lift_above_floor, pin_stance_feet
+from phygile.robot.contact import plant_on_floor
 from phygile.robot.floor import floor_metrics, skating_ratio
 from phygile.robot.g1 import G1
 
@@ -135,10 +135,7 @@ def retarget_clip(human: HumanMotion, rt: Retargeter, cleanup: CleanupConfig, ga
     feet_in = foot_points(human, rt.jmap.feet, scale)
     stance = detect_stance(feet_in, human.fps, cleanup.stance_height, cleanup.stance_speed)
     solved = rt.solve(human, stance, scale)
-    q, shift, _ = align_to_floor(robot, solved.qpos, stance)
-    if cleanup.pin_feet:
-        q = pin_stance_feet(robot, q, stance)
-    q, _ = lift_above_floor(robot, q)
+    q, shift = plant_on_floor(robot, solved.qpos, stance, pin=cleanup.pin_feet)
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     viol = (q[:, 7:] < lo - 1e-9) | (q[:, 7:] > hi + 1e-9)
     coll = self_collision_frames(robot, q, cleanup.self_collision_depth)

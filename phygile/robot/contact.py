@@ -8,17 +8,17 @@ right, in the order of :data:`phygile.robot.floor.FOOT_BODIES`.
   so that the lowest collision point of the lowest stance foot is at z = 0; between stance frames (flight)
   the shift is interpolated linearly, so a jump keeps its own height profile; no point of the body may be
   below the floor in any frame (the shift is raised where it would be);
-* **stance-foot pinning** (:func:`pin_stance_feet`): damped least-squares IK on the six leg joints holds each
-  stance foot's sole point at one place per stance run (joint limits respected; the joint offsets fade in
-  over ``blend`` frames before touch-down and out over ``blend`` frames after lift-off): with
-  ``plant="start"`` where it was in the run's first frame, with ``plant="floor"`` where the foot is lowest in
-  the run, lowered until the foot's lowest collision point is at z = 0 (a contact that begins while the foot
-  is still coming down, as generated landings do, holds the foot on the floor, not above it; the fade-in
-  carries the foot to that spot instead of in one frame). When the leg cannot reach (IK residual >
-  ``max_residual``), the foot is re-planted where the motion puts it (on the floor with ``plant="floor"``).
-  The retargeter keeps ``"start"``: on round trips of real G1 clips, ``"floor"`` lowered tilted stance feet
-  with a position-only task, the IK turned them, their toes went through the floor, and the whole body was
-  lifted (mean joint error 0.021 → 0.031 rad on six G1 Moves round trips; docs/retarget.md);
+* **stance-foot pinning** (:func:`pin_stance_feet`): damped least-squares IK on the six leg joints puts
+  each stance foot's lowest collision point on the floor in every stance frame and holds its sole point's
+  xy where the foot is lowest in the run, the foot's orientation kept near the motion's own (joint limits
+  respected; the joint offsets fade in over ``blend`` frames before touch-down and out over ``blend``
+  frames after lift-off). The floor row is the exact lowest point with a heel/toe-blended direction, so the
+  IK cannot flip between heel and toe, and the orientation rows stop it from tipping a foot to reach (a
+  position-only task put a toe 6 cm through the floor under a 4 cm pelvis dip). A contact that begins while
+  the foot is still coming down, as generated landings do, is held on the floor, not above it. When the leg
+  cannot reach (IK residual > ``max_residual``), the foot is re-planted where the motion puts it. Measured on
+  round trips of 12 procedural and 6 real G1 clips against the earlier sole-point passes in docs/retarget.md;
+* :func:`plant_on_floor` runs the three passes in order (alignment, pinning, then nothing below the floor);
 * **root from feet** (:func:`remove_foot_sliding`): the root's horizontal path re-integrated so stance soles
   do not move.
 """
@@ -129,62 +129,107 @@ def _fade(offsets: np.ndarray, stance: np.ndarray, stance_runs: list[tuple[int, 
     return out
 
 
-def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, blend: int = 3, iters: int = 8,
-                    damping: float = 1e-3, tol: float = 1e-5, max_residual: float = 0.02,
-                    plant: str = "start", low: np.ndarray | None = None) -> np.ndarray:
-    """Leg IK: each stance foot's sole point held at one place per stance run, chosen by ``plant`` (module
-    docstring): ``"start"`` its first frame, ``"floor"`` its lowest frame put on the floor (re-planted where
-    the motion puts it when the leg cannot reach within ``max_residual`` m). ``low`` (``"floor"``):
-    :func:`foot_lowest_points` of ``qpos`` when the caller has it (:func:`align_to_floor` returns it)."""
+def _foot_contact_row(m: Any, d: Any, points: tuple[np.ndarray, np.ndarray], body: int, jac: np.ndarray,
+                      softness: float) -> tuple[float, np.ndarray]:
+    """Height of the foot's lowest collision point at ``d``'s pose and a z Jacobian row for it (1, nv).
+
+    The value is the exact minimum over the foot's points; the row is the z Jacobian at their soft-min
+    weighted mean (weights softmax(−(z − z_min) / ``softness``)), so it blends heel and toe where they are
+    level instead of flipping between them (Jacobians are affine in the point for one rigid body)."""
     import mujoco
 
-    if plant not in ("start", "floor"):
-        raise ValueError(f"pin_stance_feet: plant must be 'start' or 'floor', not {plant!r}")
+    gid, local = points
+    world = d.geom_xpos[gid] + np.einsum("pij,pj->pi", d.geom_xmat[gid].reshape(-1, 3, 3), local)
+    radius = np.where(m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_SPHERE, m.geom_size[gid, 0], 0.0)
+    z = world[:, 2] - radius
+    w = np.exp(-(z - z.min()) / softness)
+    mujoco.mj_jac(m, d, jac, None, (w / w.sum()) @ world, body)
+    return float(z.min()), jac[2:3].copy()
+
+
+def _orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """World-frame rotation vector taking ``current`` towards ``target`` (3×3 matrices; small-angle form)."""
+    return 0.5 * np.cross(current.T, target.T).sum(axis=0)
+
+
+def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, low: np.ndarray | None = None,
+                    blend: int = 3, iters: int = 12, damping: float = 1e-3, tol: float = 1e-5,
+                    max_residual: float = 0.02, softness: float = 0.002, orientation_weight: float = 0.1,
+                    knee_start: float = 0.1) -> np.ndarray:
+    """Leg IK: each stance foot on the floor, its sole point's xy held per stance run (module docstring).
+
+    Per stance frame, damped least-squares on the side's six leg joints (limits respected) with six rows:
+    the sole point's xy at the run's plant (the sole where the foot is lowest in the run, ``low`` its
+    :func:`foot_lowest_points`, recomputed when not given), the foot's lowest collision point at z = 0
+    (:func:`_foot_contact_row`: the exact minimum, a heel/toe-blended direction), and the foot's orientation
+    kept at the motion's own (× ``orientation_weight`` m/rad: a foot rolls onto its heel or toe as the
+    motion does, with that edge on the floor). A foot below the floor starts the iteration with its knee
+    bent at least ``knee_start`` rad, off the straight-knee singularity where a leg has no first-order
+    vertical reach (a foot above the floor on a straight leg is out of reach either way).
+    A foot the leg cannot put there (position residual > ``max_residual``) is re-planted where the motion
+    puts it. The joint offsets fade in over ``blend`` frames before touch-down and out after lift-off."""
+    import mujoco
+
     m = robot.model
     d = mujoco.MjData(m)
     qpos = np.array(qpos, dtype=np.float64)
     out = qpos.copy()
     shape = (len(qpos), len(FOOT_BODIES))
-    if plant == "start":
-        low = np.zeros(shape)  # the sole point as it is
-    elif low is None:
+    if low is None:
         low = foot_lowest_points(robot, forward_kinematics(robot, qpos, with_geoms=True)) if len(qpos) else \
             np.zeros(shape)
     elif np.shape(low) != shape:
         raise ValueError(f"pin_stance_feet: low has shape {np.shape(low)}, expected {shape}")
-    jacp = np.zeros((3, m.nv))
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     for side, body_name in enumerate(FOOT_BODIES):
         prefix = body_name.split("_")[0] + "_"
         joints = np.array([i for i, n in enumerate(JOINT_NAMES) if n.startswith(prefix)
                            and any(k in n for k in ("hip", "knee", "ankle"))])
-        body = robot.body_id(body_name)
+        body, points = robot.body_id(body_name), surface_sets(robot)[1][side]
         qcols, vcols = robot.qpos_adr[joints], robot.dof_adr[joints]
+        knee = int(robot.qpos_adr[JOINT_NAMES.index(prefix + "knee_joint")])
         offsets = np.zeros((len(qpos), len(joints)))
         stance_runs = runs(stance[:, side])
         for start, stop in stance_runs:
-            ref = start + int(np.argmin(low[start:stop, side])) if plant == "floor" else start
-            target = _sole_point(m, d, out[ref], body) - [0.0, 0.0, low[ref, side]]
+            xy = _sole_point(m, d, out[start + int(np.argmin(low[start:stop, side]))], body)[:2]
             for t in range(start, stop):
                 d.qpos[:] = out[t]
-                err = np.zeros(3)
+                mujoco.mj_kinematics(m, d)
+                rot_in = d.xmat[body].reshape(3, 3).copy()
+                if _foot_contact_row(m, d, points, body, jacp, softness)[0] < -tol:  # the foot must rise
+                    d.qpos[knee] = max(d.qpos[knee], knee_start)
+                pos_err = np.zeros(3)
                 for _ in range(iters):
                     mujoco.mj_kinematics(m, d)
                     mujoco.mj_comPos(m, d)
-                    point = d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
-                    err = target - point
-                    if np.linalg.norm(err) < tol:
+                    rot = d.xmat[body].reshape(3, 3)
+                    sole = d.xpos[body] + rot @ SOLE_POINT
+                    z_low, jz = _foot_contact_row(m, d, points, body, jacp, softness)
+                    pos_err = np.array([xy[0] - sole[0], xy[1] - sole[1], -z_low])
+                    rot_err = orientation_weight * _orientation_error(rot_in, rot)
+                    if np.linalg.norm(pos_err) < tol and np.linalg.norm(rot_err) < tol:
                         break
-                    mujoco.mj_jac(m, d, jacp, None, point, body)
-                    j = jacp[:, vcols]
-                    dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(3), err)
+                    mujoco.mj_jac(m, d, jacp, jacr, sole, body)
+                    j = np.concatenate([jacp[:2], jz, orientation_weight * jacr])[:, vcols]
+                    dq = j.T @ np.linalg.solve(j @ j.T + damping * np.eye(6), np.concatenate([pos_err, rot_err]))
                     d.qpos[qcols] = np.clip(d.qpos[qcols] + dq, lo[joints], hi[joints])
-                if np.linalg.norm(err) > max_residual:  # out of reach: re-plant the foot where it is now
-                    target = _sole_point(m, d, out[t], body) - [0.0, 0.0, low[t, side]]
+                if np.linalg.norm(pos_err) > max_residual:  # out of reach: re-plant where the motion puts it
+                    xy = _sole_point(m, d, out[t], body)[:2]
                 offsets[t] = d.qpos[qcols] - out[t, qcols]
         offsets = _fade(offsets, stance[:, side], stance_runs, blend)
         out[:, qcols] = np.clip(out[:, qcols] + offsets, lo[joints], hi[joints])
     return out
+
+
+def plant_on_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray, pin: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The clean-up in order (module docstring): :func:`align_to_floor`, :func:`pin_stance_feet` (``pin``),
+    :func:`lift_above_floor`. Returns (qpos, root height added per frame)."""
+    q, shift, low = align_to_floor(robot, qpos, stance)
+    if pin:
+        q = pin_stance_feet(robot, q, stance, low=low)
+    q, lift = lift_above_floor(robot, q)
+    return q, shift + lift
 
 
 def lift_above_floor(robot: G1, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
