@@ -153,7 +153,7 @@ def _orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
 
 
 def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, low: np.ndarray | None = None,
-                    blend: int = 3, iters: int = 12, damping: float = 1e-3, tol: float = 1e-5,
+                    blend: int = 3, iters: int = 12, damping: float = 1e-3, tol: float = 1e-4,
                     max_residual: float = 0.02, softness: float = 0.002, orientation_weight: float = 0.1,
                     knee_start: float = 0.1) -> np.ndarray:
     """Leg IK: each stance foot on the floor, its sole point's xy held per stance run (module docstring).
