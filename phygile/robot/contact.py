@@ -129,6 +129,17 @@ def _fade(offsets: np.ndarray, stance: np.ndarray, stance_runs: list[tuple[int, 
     return out
 
 
+def _foot_points(m: Any, d: Any, points: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (P, 3) of a foot's collision points at ``d``'s kinematics and their lowest heights (P,)
+    (a sphere's bottom, as :func:`phygile.robot.kinematics.lowest_point` counts it)."""
+    import mujoco
+
+    gid, local = points
+    world = d.geom_xpos[gid] + np.einsum("pij,pj->pi", d.geom_xmat[gid].reshape(-1, 3, 3), local)
+    radius = np.where(m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_SPHERE, m.geom_size[gid, 0], 0.0)
+    return world, world[:, 2] - radius
+
+
 def _foot_contact_row(m: Any, d: Any, points: tuple[np.ndarray, np.ndarray], body: int, jac: np.ndarray,
                       softness: float) -> tuple[float, np.ndarray]:
     """Height of the foot's lowest collision point at ``d``'s pose and a z Jacobian row for it (1, nv).
@@ -138,10 +149,7 @@ def _foot_contact_row(m: Any, d: Any, points: tuple[np.ndarray, np.ndarray], bod
     level instead of flipping between them (Jacobians are affine in the point for one rigid body)."""
     import mujoco
 
-    gid, local = points
-    world = d.geom_xpos[gid] + np.einsum("pij,pj->pi", d.geom_xmat[gid].reshape(-1, 3, 3), local)
-    radius = np.where(m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_SPHERE, m.geom_size[gid, 0], 0.0)
-    z = world[:, 2] - radius
+    world, z = _foot_points(m, d, points)
     w = np.exp(-(z - z.min()) / softness)
     mujoco.mj_jac(m, d, jac, None, (w / w.sum()) @ world, body)
     return float(z.min()), jac[2:3].copy()
@@ -197,7 +205,7 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, low: np.nda
                 d.qpos[:] = out[t]
                 mujoco.mj_kinematics(m, d)
                 rot_in = d.xmat[body].reshape(3, 3).copy()
-                if _foot_contact_row(m, d, points, body, jacp, softness)[0] < -tol:  # the foot must rise
+                if _foot_points(m, d, points)[1].min() < -tol:  # the foot must rise
                     d.qpos[knee] = max(d.qpos[knee], knee_start)
                 pos_err = np.zeros(3)
                 for _ in range(iters):
