@@ -183,6 +183,7 @@ evaluator:                # contrastive text-motion evaluator (TMR-style), train
   eval_repeats: 10
   r_batch: 32
   num_threads: 16
+  min_std: 0.05          # floor of the input std (rad / m): unmoved joints must not dominate (docs/evaluation.md)
   dvclive: true
   keep_checkpoint: false
   model:

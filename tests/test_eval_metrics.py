@@ -252,6 +252,34 @@ def test_info_nce_decreases_on_tiny_task(rng: np.random.Generator) -> None:
     assert sim[0, 0] > sim[0, 1] and sim[1, 1] > sim[1, 0]
 
 
+def test_std_floor_keeps_an_unmoved_joint_from_dominating() -> None:
+    """A joint the training motions never move, offset by 0.03 rad (execution error): with the 0.05 input-std
+    floor the embedding moves less than between two different motions; with the old 1e-3 floor (σ of an
+    unmoved joint ≈ 0.002 in the library) the offset moved it twice as far as a different motion did."""
+    t = np.arange(60) / FPS
+    a = np.zeros((60, REPR_DIM), np.float32)
+    a[:, 3] = 1.0
+    a[:, 7:19] = 0.3 * np.sin(4 * t)[:, None]
+    b = a.copy()
+    b[:, 0] = 0.5 * t
+    b[:, 7:19] = 0.3 * np.cos(3 * t)[:, None]
+    off = a.copy()
+    off[:, 30] += 0.03
+    x = np.concatenate([a, b])
+    dist = {}
+    for floor in (1e-3, 0.05):
+        torch.manual_seed(0)
+        model = Evaluator(EvaluatorConfig(**TINY))
+        model.set_stats(x.mean(0), x.std(0), min_std=floor)
+        assert float(model.motion.std[30]) == pytest.approx(floor)
+        e = model.embed_motion([a, b, off])
+        dist[floor] = (float(np.linalg.norm(e[0] - e[2])), float(np.linalg.norm(e[0] - e[1])))
+    assert dist[0.05][0] < 0.7 * dist[0.05][1]  # (untrained weights: the normalization alone)
+    assert dist[1e-3][0] > 1.5 * dist[1e-3][1]
+    with pytest.raises(ValueError, match="min_std"):
+        TrainEvaluatorConfig.from_params({"min_std": 0.0})
+
+
 # -- training stage ------------------------------------------------------------------------------
 
 KIND_CAPTIONS = {"walk": ["a person walks forward", "someone walks ahead"],

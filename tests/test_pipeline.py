@@ -350,13 +350,14 @@ def test_finetune_evaluate_and_perform_with_tiny_models(run_dir, tmp_path, monke
     assert set(res["execution"]) == {"gt/trained", "gt/finetuned", "no_prefix/trained", "no_prefix/finetuned",
                                      "ours", "ours_ft", "no_prefix_gft/finetuned", "ours_gft"}
     assert res["protocol"]["pairs"] == 3
-    assert set(res["generation"]) == {"gt", "ours", "ours_ft", "ours_gft", "ours_gft_executed"}
+    assert set(res["generation"]) == {"gt", "gt_executed", "ours", "ours_ft", "ours_gft", "ours_gft_executed"}
     assert "| Ours [Fine-tuned + generator] (fine-tuned GMT) |" in (out / "r.md").read_text()
     assert (out / "roll" / "finetuned_generator.mcap").is_file()
     for row in res["execution"].values():
         assert 0.0 <= row["overall"]["executed"] <= 1.0 and row["overall"]["pairs"] == 3
     md = (out / "r.md").read_text()
     assert "| Ours [Fine-tuned] (fine-tuned GMT) |" in md and "| Ours [Fine-tuned] (executed) |" in md
+    assert "| GT clips (executed by the fine-tuned GMT) |" in md
     assert (out / "executed_per_level.csv").read_text().startswith("level,method,executed\n")
     from phygile.gmt.mcap_log import read_schemas
 

@@ -22,8 +22,9 @@ executed seconds (mean), MPJPE (m, mean over what was executed), candidates simu
 
 **Generation table** (the paper's, with the *Ours [Fine-tuned]* row): the evaluator's FID, R@1/2/3, MM-Dist,
 Diversity and the physical metrics (penetration, floating, skating from FK) on the same test pairs, one seed:
-GT (the test windows), Ours (one-shot generation, the motion ``phygile generate --raw`` gives), and Ours
-[Fine-tuned] — the motion the fine-tuned tracker *executed* in the loop, resampled to the generator's rate
+GT (the test windows), GT clips (executed): the test windows as the fine-tuned tracker executed them (what
+tracking alone does to every column, the reference for the executed rows), Ours (one-shot generation, the
+motion ``phygile generate --raw`` gives), and Ours [Fine-tuned] — the motion the fine-tuned tracker *executed* in the loop, resampled to the generator's rate
 (for a prompt that failed, what was executed before the failure); with a fine-tuned generator also its one-shot
 motion and what the loop with it executed.
 """
@@ -177,8 +178,10 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     bar.update(1)
     execution: dict[str, dict[str, Any]] = {}
     performances: dict[str, list[Performance]] = {}
+    gt_runs: dict[str, list[Execution]] = {}
     for name, tr in trk.items():
-        execution[f"gt/{name}"] = _runs_row(pairs, tr.execute(gt_clips), tol)
+        gt_runs[name] = tr.execute(gt_clips)
+        execution[f"gt/{name}"] = _runs_row(pairs, gt_runs[name], tol)
         execution[f"no_prefix/{name}"] = _runs_row(pairs, tr.execute(shots), tol)
         bar.update(1)
         performances[name] = perform(gen, tr, texts, secs, perform_cfg)
@@ -201,6 +204,9 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     gt_reps = [representation_from_clip(c) for c in gt30]
     ref = ev.embed_motion(gt_reps)
     generation = {"gt": _gen_row(robot, ev, gt_reps, [c.qpos for c in gt30], texts, ref, fps, cfg)}
+    gt_exec30 = [resample(_executed_clip(r), fps) for r in gt_runs[ft]]  # the evaluator's view of tracking itself
+    generation["gt_executed"] = _gen_row(robot, ev, [representation_from_clip(c) for c in gt_exec30],
+                                         [c.qpos for c in gt_exec30], texts, ref, fps, cfg)
     for row, fs in one_shots.items():  # one-shot, raw features inverse
         reps = [representation_from_features(robot, f, fps, clamp=True) for f in fs]
         generation[row] = _gen_row(robot, ev, reps, [np.asarray(r, np.float64) for r in reps], texts, ref, fps, cfg)
@@ -221,6 +227,14 @@ def evaluate(cfg: EvaluateConfig, perform_cfg: PerformConfig, gmt_cfg: GMTConfig
     return result, performances
 
 
+def _executed_clip(run: Execution) -> MotionClip:
+    """What the tracker executed of a reference (≥ 2 frames: a run that fell at once keeps its start)."""
+    if run.steps >= 1:
+        return run.clip("executed")
+    q = np.repeat(run.qpos[:1], 2, axis=0)
+    return MotionClip("executed", run.fps, q[:, :3], q[:, 3:7], q[:, 7:], "phygile execute")
+
+
 def _after_start(p: Performance) -> MotionClip:
     """The executed motion after the standing start (what was generated and executed); ≥ 2 frames."""
     start = p.executions[0].steps if p.executions else 0
@@ -239,7 +253,8 @@ GEN_COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"),
                ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
                ("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
                ("skating_ratio", "Skating ↓"))
-GEN_LABELS = {"gt": "GT (test windows)", "ours": "Ours", "ours_ft": "Ours [Fine-tuned] (executed)",
+GEN_LABELS = {"gt": "GT (test windows)", "gt_executed": "GT clips (executed by the fine-tuned GMT)", "ours": "Ours",
+              "ours_ft": "Ours [Fine-tuned] (executed)",
               "ours_gft": "Fine-tuned generator (one-shot)",
               "ours_gft_executed": "Ours [Fine-tuned + generator] (executed)"}
 
@@ -276,7 +291,10 @@ def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> s
         row = result["generation"].get(key)
         if row is not None:
             lines.append(f"| {label} | " + " | ".join(f"{row[k]:.3f}" for k, _ in GEN_COLUMNS) + " |")
-    lines += ["", "Ours: one-shot generation, raw features inverse (no floor alignment). Ours [Fine-tuned]: the motion "
+    lines += ["", "GT clips (executed): the test windows as the fine-tuned tracker executed them from their first frame "
+              "(for a clip it fell on, what was executed before the fall): what tracking alone does to every column, "
+              "the reference for the executed rows below. "
+              "Ours: one-shot generation, raw features inverse (no floor alignment). Ours [Fine-tuned]: the motion "
               "the fine-tuned tracker executed in the generate–simulate–select loop (after the standing start; for a "
               "prompt that failed, what was executed before the failure). Fine-tuned generator: the generator after "
               "`finetune_gen` (fine-tuned on the motions the fine-tuned tracker executed; an extension of the paper), "

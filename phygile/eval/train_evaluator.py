@@ -3,7 +3,11 @@
 Data: ``motions.parquet`` gives the motions and captions, the feature dataset's ``clips.parquet`` the split
 of every clip (:func:`phygile.features.dataset.assign_split`, so the evaluator never sees a val/test
 parent). Every clip goes to the 36-D representation via :func:`representation_from_clip`; clips without
-captions are skipped. Input normalization stats = mean / std over all train frames.
+captions are skipped. Input normalization stats = mean / std over all train frames, the std floored at
+``min_std`` (0.05: rad for joints, m for the root, a unit-quaternion component). Without the floor (1e-3 until
+2026-12-23) the dimensions the procedural library never moves (wrist joints, waist roll, std ≈ 0.002) made the
+evaluator blind to anything not drawn from that library: the test clips with a 0.05 rad random offset per joint
+scored R@3 0.06 instead of 0.81, and the same clips as the tracker executed them 0.06 (docs/evaluation.md).
 
 One step: ``batch_size`` distinct train clips; for each, a random window (length uniform in
 [min_frames, min(T, max_frames)], the whole clip if T <= min_frames), re-canonicalized at its first
@@ -70,6 +74,9 @@ class TrainEvaluatorConfig:
     eval_repeats: int = bounded(10, ge=1)  # caption draws averaged in the reported R-precision
     r_batch: int = 32  # HumanML3D R-precision batch
     num_threads: int = bounded(2, ge=1)
+    # floor of the per-dimension input std (m, quaternion component, rad): a dimension the train split barely
+    # moves (wrists, waist roll: std ≈ 0.002) must not turn a few degrees of execution error into tens of σ
+    min_std: float = bounded(0.05, gt=0)
     dvclive: bool = False  # log to dvclive/train_evaluator (when dvclive imports)
     keep_checkpoint: bool = False
 
@@ -239,7 +246,7 @@ def train_evaluator(cfg: TrainEvaluatorConfig, robot: G1 | None, motions_path: s
         sent = sentence_features(data.texts, cfg.model.text_encoder)
         torch.manual_seed(seed)
         model = Evaluator(cfg.model)  # initialized from the seed (after the encoder load, which may use RNG)
-        model.set_stats(*representation_stats(train.reps))
+        model.set_stats(*representation_stats(train.reps), min_std=cfg.min_std)
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         rng = np.random.default_rng(seed)
         step, loss_sum, loss_n = 0, 0.0, 0
