@@ -201,3 +201,18 @@ def test_generator_finetuning_keeps_what_was_executed(robot):
     assert clip is ok.executed and clip.num_frames == 126 and kept_motion(bad, strict) is None
     assert kept_motion(bad, FinetuneGenConfig(keep="partial", min_generated_s=1.0)) is bad.executed
     assert kept_motion(bad, FinetuneGenConfig(keep="partial", min_generated_s=1.5)) is None
+
+
+def test_executed_clip_keeps_a_run_that_fell_at_once(robot):
+    """The report's "GT clips (executed)" row embeds what was executed: a run with steps is its executed qpos;
+    a run that ended at its start state still gives a 2-frame clip (the start), never an empty one."""
+    from phygile.eval.execution import _executed_clip
+
+    q = np.tile(standing_clip(robot, 0.1).qpos[:1], (5, 1))
+    q[:, 0] = np.arange(5) * 0.01
+    z = np.zeros((5, 2, 3))
+    run = Execution(q, q.copy(), z, np.zeros((5, 2, 4)), z, np.zeros((5, 2, 4)), np.zeros((5, 35)),
+                    np.zeros((5, 29)), "root_z", np.zeros(4), 50.0)
+    np.testing.assert_array_equal(_executed_clip(run).qpos, q)
+    none = _executed_clip(run.truncate(0))
+    assert none.num_frames == 2 and np.array_equal(none.qpos, q[[0, 0]])
