@@ -165,6 +165,7 @@ train_diffusion:          # the generator at the paper's size (appendix "Motion 
     moe_gamma: 24.0
     moe_beta: 0.25
     lb_weight: 0.01
+    vel_weight: 0.0       # MDM's velocity loss on x0 (not in the paper); 1 and 4 measured, not adopted (docs/generator.md)
     cond_drop: 0.1
     diffusion_steps: 1000
     max_frames: 300

@@ -11,7 +11,16 @@ import torch
 from phygile.core.rotations import quat_from_axis_angle, quat_mul, quat_yaw
 from phygile.data.motion import Caption, MotionClip, write_motions
 from phygile.eval.evaluator import Evaluator, EvaluatorConfig, info_nce, pad_batch, window_starts
-from phygile.eval.metrics import diversity, fid, mean_std, mm_dist, multimodality, physical_metrics, r_precision
+from phygile.eval.metrics import (
+    diversity,
+    fid,
+    joint_jitter,
+    mean_std,
+    mm_dist,
+    multimodality,
+    physical_metrics,
+    r_precision,
+)
 from phygile.eval.representation import (
     REPR_DIM,
     representation_from_clip,
@@ -138,6 +147,22 @@ def test_physical_metrics_mean_over_clips(robot: G1, rng: np.random.Generator) -
     assert out["penetration_mm"] == pytest.approx(np.mean([r.penetration_mm for r in rows]))
     assert out["skating_ratio"] == pytest.approx(np.mean([r.skating_ratio for r in rows]))
     assert rows[1].floating_mm > rows[0].floating_mm + 150
+    assert out["jitter"] == pytest.approx(np.mean([joint_jitter(q, FPS) for q in qpos]))
+
+
+def test_joint_jitter_is_the_mean_joint_acceleration() -> None:
+    T, fps = 40, 30.0
+    q = np.zeros((T, 36))
+    q[:, 3] = 1.0
+    t = np.arange(T) / fps
+    q[:, 7:] = 0.5 * 2.0 * t[:, None] ** 2  # every joint at a constant 2 rad/s²
+    assert joint_jitter(q, fps) == pytest.approx(2.0, rel=1e-6)
+    rattle = q.copy()
+    rattle[1::2, 7:] += 0.01  # a 0.01 rad frame-to-frame rattle on top: |q̈| = |2 ± 18| rad/s², mean 18
+    assert joint_jitter(rattle, fps) == pytest.approx(2 * 0.01 * fps**2, rel=1e-6)
+    rattle[:, :7] += 1.0  # the root is not a joint
+    assert joint_jitter(rattle, fps) == pytest.approx(joint_jitter(rattle - np.r_[np.ones(7), np.zeros(29)], fps))
+    assert joint_jitter(q[:2], fps) == 0.0
 
 
 # -- representation ------------------------------------------------------------------------------

@@ -375,7 +375,7 @@ def test_training_loss_and_overfit_smoke() -> None:
     emb, tm = tokens(B, 5, [3, 5, 4, 2])
 
     loss, logs = gen.training_loss(x0, fm, emb, tm, drop=torch.Generator().manual_seed(5))
-    assert loss.ndim == 0 and set(logs) == {"loss", "x0_mse", "lb_loss", "drop_frac"}
+    assert loss.ndim == 0 and set(logs) == {"loss", "x0_mse", "vel_mse", "lb_loss", "drop_frac"}
     loss.backward()
     assert all(p.grad is not None for p in gen.parameters() if p.requires_grad)
     gen.zero_grad()
@@ -417,6 +417,37 @@ def test_ddim_with_eta_one_is_the_ddpm_posterior() -> None:
     ab = s.alphas_cumprod.double()
     beta = 1 - ab[60] / ab[59]
     assert float(s.post_std[60]) ** 2 == pytest.approx(float(beta * (1 - ab[59]) / (1 - ab[60])), rel=1e-4)
+
+
+def test_vel_loss_sees_jitter_the_x0_loss_weighs_like_an_offset() -> None:
+    """MDM's velocity term: a constant offset costs nothing, an alternating (frame-to-frame) error of the same
+    size costs (2a)²; a pair with a padded frame is left out."""
+    x0 = torch.zeros(1, 4, 2)
+    offset, jitter = torch.full((1, 4, 2), 0.5), torch.tensor([0.5, -0.5, 0.5, -0.5])[None, :, None].expand(1, 4, 2)
+    assert float(CosineSchedule.x0_loss(x0, offset)) == float(CosineSchedule.x0_loss(x0, jitter)) == 0.25
+    assert float(CosineSchedule.vel_loss(x0, offset)) == 0.0
+    assert float(CosineSchedule.vel_loss(x0, jitter)) == pytest.approx(1.0)
+    bad = jitter.clone()
+    bad[0, 3] = 100.0  # only frame 3 is off, and it is padded: pairs (0,1), (1,2) remain
+    assert float(CosineSchedule.vel_loss(x0, bad, torch.tensor([[True, True, True, False]]))) == pytest.approx(1.0)
+
+
+def test_vel_weight_enters_the_training_loss_and_zero_is_the_paper_loss() -> None:
+    torch.manual_seed(0)
+    B, T = 2, 8
+    x0 = torch.randn(B, T, FEAT, generator=torch.Generator().manual_seed(0))
+    fm = torch.ones(B, T, dtype=torch.bool)
+    emb, tm = tokens(B, 4, [4, 3])
+    base = randomize(Generator(tiny_cfg(dropout=0.0, diffusion_steps=50)))
+    heavy = Generator(tiny_cfg(dropout=0.0, diffusion_steps=50, vel_weight=3.0))
+    heavy.load_state_dict(base.state_dict())
+    l0, logs0 = base.training_loss(x0, fm, emb, tm, drop=torch.Generator().manual_seed(2))
+    l3, logs3 = heavy.training_loss(x0, fm, emb, tm, drop=torch.Generator().manual_seed(2))
+    assert logs0["vel_mse"] == pytest.approx(logs3["vel_mse"]) and logs0["vel_mse"] > 0
+    assert float(l0) == pytest.approx(logs0["x0_mse"] + 0.01 * logs0["lb_loss"], rel=1e-6)
+    assert float(l3) == pytest.approx(float(l0) + 3.0 * logs0["vel_mse"], rel=1e-6)
+    with pytest.raises(ValueError, match="vel_weight"):
+        tiny_cfg(vel_weight=-1.0)
 
 
 def test_x0_loss_one_valid_frame_and_sample_t() -> None:

@@ -252,7 +252,7 @@ EXEC_LABELS = {"gt/trained": "GT clips (trained GMT)", "gt/finetuned": "GT clips
 GEN_COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
                ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
                ("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
-               ("skating_ratio", "Skating ↓"))
+               ("skating_ratio", "Skating ↓"), ("jitter", "Jitter (rad/s²) ↓"))
 GEN_LABELS = {"gt": "GT (test windows)", "gt_executed": "GT clips (executed by the fine-tuned GMT)", "ours": "Ours",
               "ours_ft": "Ours [Fine-tuned] (executed)",
               "ours_gft": "Fine-tuned generator (one-shot)",

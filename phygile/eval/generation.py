@@ -202,9 +202,9 @@ def evaluate_generation(cfg: EvalGenConfig, robot: G1, evaluator_path: Path, mod
 COLUMNS = (("r_precision_top1", "R@1 ↑"), ("r_precision_top2", "R@2 ↑"), ("r_precision_top3", "R@3 ↑"),
            ("fid", "FID ↓"), ("mm_dist", "MM-Dist ↓"), ("diversity", "Diversity →"),
            ("multimodality", "MModality ↑"), ("penetration_mm", "Penetration (mm) ↓"),
-           ("floating_mm", "Floating (mm) ↓"), ("skating_ratio", "Skating ↓"))
+           ("floating_mm", "Floating (mm) ↓"), ("skating_ratio", "Skating ↓"), ("jitter", "Jitter (rad/s²) ↓"))
 PHYS_COLUMNS = (("penetration_mm", "Penetration (mm) ↓"), ("floating_mm", "Floating (mm) ↓"),
-                ("skating_ratio", "Skating ↓"))
+                ("skating_ratio", "Skating ↓"), ("jitter", "Jitter (rad/s²) ↓"))
 SIDE_KINDS = ("hand", "foot", "knee", "turn", "lateral", "all")
 ACTION_COLUMNS = (("jump", "flight_s", "Jump: flight (s)"), ("jump", "flight_apex_m", "Jump: apex (m)"),
                   ("squat", "squat_depth_m", "Squat: depth (m)"),

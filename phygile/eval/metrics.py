@@ -154,8 +154,20 @@ def multimodality(emb_groups: Sequence[np.ndarray] | np.ndarray, n_pairs: int = 
     return float(np.mean(per_text))
 
 
+def joint_jitter(qpos: np.ndarray, fps: float) -> float:
+    """Mean joint angular acceleration |q̈| (rad/s²) of a G1 ``qpos`` (T, 36) clip: second finite differences of
+    the 29 joint angles × fps², averaged over joints and frames (0 for fewer than 3 frames). Smooth motion
+    accelerates a joint by a few rad/s²; a frame-to-frame rattle of δ rad alone gives 2δ·fps² (0.01 rad at 30
+    fps: 18 rad/s²)."""
+    dof = np.asarray(qpos, dtype=np.float64)[:, 7:]
+    if len(dof) < 3:
+        return 0.0
+    return float(np.abs(np.diff(dof, n=2, axis=0)).mean() * fps**2)
+
+
 def physical_metrics(robot: G1, qpos_list: Sequence[np.ndarray], fps: float, **floor_kw: Any) -> dict[str, float]:
-    """Mean (over clips) floor penetration (mm), floating (mm) and skating ratio of G1 ``qpos`` (T, 36) clips.
+    """Mean (over clips) floor penetration (mm), floating (mm), skating ratio and joint jitter (rad/s²,
+    :func:`joint_jitter`) of G1 ``qpos`` (T, 36) clips.
 
     Each clip goes through :func:`phygile.robot.floor.floor_metrics` (``floor_kw`` passed on: float_tol,
     contact_height, speed_threshold); a 36-D representation is a valid qpos
@@ -168,6 +180,7 @@ def physical_metrics(robot: G1, qpos_list: Sequence[np.ndarray], fps: float, **f
         "penetration_mm": float(np.mean([r.penetration_mm for r in rows])),
         "floating_mm": float(np.mean([r.floating_mm for r in rows])),
         "skating_ratio": float(np.mean([r.skating_ratio for r in rows])),
+        "jitter": float(np.mean([joint_jitter(q, fps) for q in qpos_list])),
         "num_clips": len(rows),
     }
 

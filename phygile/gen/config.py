@@ -54,6 +54,7 @@ class GenConfig:
     moe_beta: float = 0.25  # β of the spatial mask
     moe_impl: str = "auto"  # "auto" | "basis" | "mixed" (see phygile.gen.tpmoe)
     lb_weight: float = 0.01  # λ_lb
+    vel_weight: float = 0.0  # λ_vel of the frame-difference loss (MDM's L_vel; not in the paper: 0 = paper)
     # diffusion / classifier-free guidance
     cond_drop: float = 0.1  # probability of zeroing the text during training
     diffusion_steps: int = 1000  # T
@@ -71,6 +72,8 @@ class GenConfig:
             raise ValueError(f"moe_top_k must be None or in [1, {self.moe_experts}], got {self.moe_top_k}")
         if not 0.0 <= self.cond_drop <= 1.0:
             raise ValueError(f"cond_drop must be in [0, 1], got {self.cond_drop}")
+        if self.vel_weight < 0:
+            raise ValueError(f"vel_weight must be >= 0, got {self.vel_weight}")
         if self.diffusion_steps < 2:
             raise ValueError("diffusion_steps must be >= 2")
 

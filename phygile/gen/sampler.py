@@ -1,7 +1,9 @@
 """``Generator``: text conditioner + denoiser + cosine schedule; training loss and guided sampling.
 
 Training (paper): L = E_{t, ε} ‖m_0 − m̂_θ(m_t, t, l)‖² (masked over padded frames) + λ_lb L_lb, with
-the text dropped (embedding zeroed) with probability ``cond_drop`` for classifier-free guidance.
+the text dropped (embedding zeroed) with probability ``cond_drop`` for classifier-free guidance; plus,
+when ``vel_weight`` λ_vel > 0 (not in the paper), MDM's velocity term λ_vel ‖Δm_0 − Δm̂_0‖² on frame
+differences, which penalises frame-to-frame jitter of the prediction (docs/generator.md).
 
 Sampling: classifier-free guidance m̂ = m̂_∅ + s (m̂_l − m̂_∅); with a negative prompt l⁻ its prediction
 replaces the unconditional one, m̂ = m̂_{l⁻} + s (m̂_l − m̂_{l⁻}). Both predictions come from one
@@ -104,11 +106,14 @@ class Generator(nn.Module):
         x_t = self.schedule.q_sample(x0, t, randn(x0.shape, x0, gen))
         cond = self.conditioner(token_emb, token_mask, drop)
         x0_hat, aux = self.denoise(x_t, t, cond, frame_mask)
-        mse = self.schedule.x0_loss(x0, x0_hat, frame_mask if loss_mask is None else loss_mask & frame_mask.bool())
-        loss = mse + self.cfg.lb_weight * aux["lb_loss"]
+        lmask = frame_mask.bool() if loss_mask is None else loss_mask.bool() & frame_mask.bool()
+        mse = self.schedule.x0_loss(x0, x0_hat, lmask)
+        vel = self.schedule.vel_loss(x0, x0_hat, lmask)
+        loss = mse + self.cfg.vel_weight * vel + self.cfg.lb_weight * aux["lb_loss"]
         logs = {
             "loss": float(loss.detach()),
             "x0_mse": float(mse.detach()),
+            "vel_mse": float(vel.detach()),
             "lb_loss": float(aux["lb_loss"].detach()),
             "drop_frac": float(drop.float().mean()),
         }

@@ -97,6 +97,16 @@ class CosineSchedule(nn.Module):
         m = frame_mask.to(err.dtype)
         return (err * m).sum() / m.sum().clamp(min=1.0)
 
+    @staticmethod
+    def vel_loss(x0: torch.Tensor, x0_hat: torch.Tensor, frame_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """‖Δm_0 − Δm̂_0‖² (Δ = next frame − frame) averaged over feature dims and the frame pairs whose two
+        frames are both valid — MDM's velocity loss (Tevet et al. 2023, eq. 4) in the feature space."""
+        err = ((x0[:, 1:] - x0[:, :-1]) - (x0_hat[:, 1:] - x0_hat[:, :-1])).pow(2).mean(-1)  # (B, T-1)
+        if frame_mask is None:
+            return err.mean()
+        m = (frame_mask[:, 1:] & frame_mask[:, :-1]).to(err.dtype)
+        return (err * m).sum() / m.sum().clamp(min=1.0)
+
     # --- sampling -------------------------------------------------------------------------------
     def predict_eps(self, x_t: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor) -> torch.Tensor:
         """ε̂ = (m_t − √ᾱ_t m̂_0) / √(1−ᾱ_t)."""
