@@ -127,7 +127,8 @@ def test_finished_run_does_not_repeat_its_curves(run_dir, tmp_path):
 
 def test_killed_run_resumes_without_repeating_curve_rows(run_dir, tmp_path):
     """A run killed after logging steps past its last checkpoint (it logged steps 4 and 5, its checkpoint is
-    step 3) resumes at the checkpoint with one curve row per step, the values of an uninterrupted run."""
+    step 3) resumes at the checkpoint with one curve row per step, the values of an uninterrupted run (the
+    validation curve too)."""
     from phygile.gen.config import GenConfig
     from phygile.gen.train import Paths, TrainConfig, train_generator
 
@@ -140,8 +141,8 @@ def test_killed_run_resumes_without_repeating_curve_rows(run_dir, tmp_path):
                            warmup=4, threads=1)
         return train_generator(tcfg, GenConfig(**TINY), paths, progress=False)
 
-    def rows(out):  # (step, value) of the learning-rate curve
-        tsv = out / "live" / "plots" / "metrics" / "train_diffusion" / "lr.tsv"
+    def rows(out, curve="lr"):  # (step, value) of a curve
+        tsv = out / "live" / "plots" / "metrics" / "train_diffusion" / f"{curve}.tsv"
         return [tuple(ln.split("\t")) for ln in tsv.read_text().splitlines()[1:]]
 
     run(tmp_path / "full", 6)
@@ -151,6 +152,9 @@ def test_killed_run_resumes_without_repeating_curve_rows(run_dir, tmp_path):
     assert run(tmp_path / "killed", 6)["resumed_from"] == 3
     assert [r[0] for r in rows(tmp_path / "killed")] == ["1", "2", "3", "4", "5", "6"]
     assert rows(tmp_path / "killed") == rows(tmp_path / "full")
+    # the validation loss of step 3 is repeated at steps 4 and 5 as in the uninterrupted run (it is in the checkpoint)
+    assert [r[0] for r in rows(tmp_path / "full", "val_x0_mse")] == ["3", "4", "5", "6"]
+    assert rows(tmp_path / "killed", "val_x0_mse") == rows(tmp_path / "full", "val_x0_mse")
 
 
 def test_generator_training_resumes_exactly(run_dir, tmp_path):

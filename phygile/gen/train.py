@@ -152,12 +152,14 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     ckpt_path = paths.out / "ckpt.pt"
     start = 0
     logs: dict[str, float] = {}
+    val_loss = math.nan
     state = load_checkpoint(ckpt_path, sig)
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         start = int(state["step"])
         logs = {k: float(v) for k, v in state.get("logs", {}).items()}
+        val_loss = float(state.get("val_x0_mse", math.nan))  # the curve repeats it until the next validation
         if ranks.is_main:  # an exact resume; the saved RNG is rank 0's, the other ranks draw anew
             restore_rng(rng, state["numpy_rng"])
             torch.set_rng_state(state["torch_rng"])
@@ -171,7 +173,6 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     live = live_logger(paths.live, resume=start > 0) if ranks.is_main else None
     model.train()
     history: list[dict[str, float]] = []
-    val_loss = math.nan
     bar = progress_bar(range(start, tcfg.steps), desc=f"train_diffusion ({'TP-MoE' if gcfg.moe_enabled else 'no TP-MoE'})",
                        disable=not (progress and ranks.is_main), initial=start, total=tcfg.steps)
     if val_batch is not None and device != "cpu":
@@ -198,7 +199,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         if done % tcfg.ckpt_every == 0 or done == tcfg.steps:
             save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
-                                        "torch_rng": torch.get_rng_state(), "logs": dict(logs)})
+                                        "torch_rng": torch.get_rng_state(), "logs": dict(logs),
+                                        "val_x0_mse": val_loss})
     if val_batch is not None and ranks.is_main:
         val_loss = validation_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     if live is not None:
