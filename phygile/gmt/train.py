@@ -11,9 +11,10 @@ replace the MLP without touching this code), and trains to ``iterations`` **tota
   (``torch.load(weights_only=True)``; the rsl-rl checkpoint holds only state dicts and ints) and training
   continues at ``it + 1`` (raising ``iterations`` extends a finished run; a call whose target is already
   reached trains nothing; lowering it resumes from the last checkpoint inside the new budget and sets the later
-  ones aside in ``past-budget-<iterations>/``, so the result is the shorter run's); checkpoints of other settings or data are moved to ``superseded-<signature>/``
-  (never deleted) and training starts afresh — except the checkpoints made before Stage II when only the
-  Stage II settings (``post_training``) changed: those still serve (:func:`run_signature` ``stage_one``);
+  ones aside in ``past-budget-<iterations>/``, so the result is the shorter run's); checkpoints of other
+  settings or data are moved to ``superseded-<signature>/`` (never deleted) and training starts afresh —
+  except the checkpoints made before Stage II when only the Stage II settings (``post_training``) changed:
+  those still serve (:func:`run_signature` ``stage_one``);
 * Stage II as a run of its own (DVC ``ablate_gmt@<variant>`` after ``ablate_gmt_stage_one@<variant>``):
   :func:`stage_one_config` is the run cut where Stage II begins, :func:`continue_from` seeds another folder with
   its last checkpoint, and the full run there resumes from it, exactly as one uninterrupted run;
