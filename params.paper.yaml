@@ -150,6 +150,7 @@ train_diffusion:          # the generator at the paper's size (appendix "Motion 
   seed: 0
   threads: 16
   encoder: models/distilbert-base-uncased   # (paper) frozen DistilBERT, a local HF folder
+  ema_decay: null          # weight EMA (not in the paper; docs/generator.md)
   device: cuda             # torchrun --nproc_per_node=N stages/train_diffusion.py ... (docs/scale.md)
   model:
     d_model: 512          # (paper)

@@ -147,6 +147,7 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
   seed: 0
   threads: 2
   encoder: null           # null = bundled MiniLM; a local HF folder (e.g. DistilBERT) needs model.enc_dim 768
+  ema_decay: null         # EMA of the shipped weights (e.g. 0.995): val MSE lower, jitter higher at 1300 and 2600 steps (docs/generator.md)
   device: cpu             # cpu | cuda (under torchrun: one GPU per rank; docs/scale.md)
   model:
     d_model: 128

@@ -176,6 +176,45 @@ def test_generator_training_resumes_exactly(run_dir, tmp_path):
     assert _train(run_dir, tmp_path / "resumed", 4, lr=1e-3)["resumed_from"] == 0
 
 
+def test_weight_ema_is_the_warmed_up_average():
+    """θ̄_n = d_n θ̄_{n−1} + (1 − d_n) θ_n with d_n = min(decay, (1 + n) / (10 + n)), on every float tensor."""
+    import torch
+
+    from phygile.gen.train import WeightEMA
+
+    net = torch.nn.Linear(3, 2)
+    ema = WeightEMA(net, 0.9)
+    expect = net.weight.detach().clone()
+    for n in range(1, 40):
+        with torch.no_grad():
+            net.weight.add_(torch.randn_like(net.weight))
+        ema.update(net)
+        d = min(0.9, (1 + n) / (10 + n))
+        expect = d * expect + (1 - d) * net.weight.detach()
+        assert torch.allclose(ema.model.weight, expect, atol=1e-6)
+    assert not ema.model.training and not ema.model.weight.requires_grad
+    assert not torch.allclose(ema.model.weight, net.weight)  # an average, not a copy
+
+
+def test_generator_with_weight_ema_ships_and_resumes_the_average(run_dir, tmp_path):
+    """With ``ema_decay`` the shipped ``generator.pt`` is the EMA of the weights (not the last step's), and a
+    killed run resumes it exactly from the checkpoint."""
+    import torch
+
+    full = _train(run_dir, tmp_path / "full", 6, ema_decay=0.5)
+    _train(run_dir, tmp_path / "resumed", 3, ema_decay=0.5)
+    (tmp_path / "resumed" / "generator.pt").unlink()
+    assert _train(run_dir, tmp_path / "resumed", 6, ema_decay=0.5)["resumed_from"] == 3
+    a = torch.load(tmp_path / "full" / "generator.pt", weights_only=True)
+    b = torch.load(tmp_path / "resumed" / "generator.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    raw = torch.load(tmp_path / "full" / "ckpt.pt", weights_only=True)["model"]
+    assert any(not torch.equal(a[k], raw[k]) for k in a)  # shipped: the average
+    plain = _train(run_dir, tmp_path / "plain", 6)  # same seed, no EMA: the same raw trajectory
+    c = torch.load(tmp_path / "plain" / "generator.pt", weights_only=True)
+    assert all(torch.equal(c[k], raw[k]) for k in c) and plain["final_loss"] == full["final_loss"]
+
+
 def test_generator_checkpoint_of_other_data_is_not_resumed(run_dir, tmp_path):
     """Same params, other training data (a clip's labels changed): the run starts afresh, so a clean
     ``dvc repro`` and one with a persisted checkpoint write the same model."""

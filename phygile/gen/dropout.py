@@ -11,6 +11,8 @@ generator), so ``torch.manual_seed`` makes a training run repeatable as before.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -19,9 +21,7 @@ LANES = 65536  # 16-bit lanes of a 64-bit draw
 
 def keep_mask(shape: torch.Size | tuple[int, ...], p: float, device: torch.device) -> torch.Tensor:
     """Bool tensor of ``shape``: True with probability 1 − round(p·2¹⁶)/2¹⁶, independently per element."""
-    n = 1
-    for s in shape:
-        n *= int(s)
+    n = math.prod(int(s) for s in shape)
     bits = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
     lanes = bits.view(torch.int16)[:n].view(shape)  # signed: -32768 .. 32767
     return lanes >= round(p * LANES) - LANES // 2

@@ -15,6 +15,7 @@ the generator (:mod:`phygile.core.distributed`).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import shutil
@@ -63,6 +64,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = bounded(2, ge=1)
     encoder: str | None = None  # null = bundled MiniLM
+    ema_decay: float | None = bounded(None, ge=0, lt=1)  # EMA of the weights that are shipped and validated (null: off)
     device: str = "cpu"  # "cuda": the model and its batches on the GPU (under torchrun: cuda:<local rank>)
 
     @classmethod
@@ -82,6 +84,37 @@ class Paths:
     difficulty: Path | None
     out: Path
     live: Path | None = None
+
+
+class WeightEMA:
+    """Exponential moving average of a model's weights (Polyak averaging, as diffusion models ship them).
+
+    After update n (1-based) every floating-point parameter and buffer is θ̄ ← d_n θ̄ + (1 − d_n) θ with
+    d_n = min(decay, (1 + n) / (10 + n)): the warm-up keeps the first updates from weighting the random
+    initialization for thousands of steps. ``model`` is the averaged copy (eval mode).
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float) -> None:
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.decay, self.updates = decay, 0
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        src, dst = model.state_dict(), self.model.state_dict()
+        floats = [k for k, v in dst.items() if v.is_floating_point()]
+        torch._foreach_lerp_([dst[k] for k in floats], [src[k] for k in floats], 1.0 - d)
+        for k, v in dst.items():
+            if not v.is_floating_point():
+                v.copy_(src[k])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.updates = int(state["updates"])
 
 
 def warmup_lr(step: int, lr: float, warmup: int) -> float:
@@ -117,10 +150,11 @@ def train_step(model: Generator, opt: torch.optim.Optimizer, params: list[torch.
 @torch.no_grad()
 def validation_loss(model: Generator, batch: dict[str, torch.Tensor], seed: int) -> float:
     """x0 MSE on a fixed validation batch, with timesteps/noise from a freshly seeded generator."""
+    was_training = model.training
     model.eval()
     g = torch.Generator().manual_seed(seed)
     _, logs = model.training_loss(batch["x0"], batch["frame_mask"], batch["token_emb"], batch["token_mask"], g)
-    model.train()
+    model.train(was_training)
     return logs["x0_mse"]
 
 
@@ -140,6 +174,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                           tcfg.min_frames, tcfg.mirror, tcfg.side_canonical)
     val_batch = validation_batch(paths.features, paths.motions, stats, encoder, paths.difficulty, tcfg)
     model = Generator(gcfg).to(device)
+    ema = WeightEMA(model, tcfg.ema_decay) if tcfg.ema_decay else None
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     params = list(model.parameters())
     # what shapes the optimisation trajectory (params and the bytes of every input the data are read from);
@@ -157,6 +192,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
+        if ema is not None:
+            ema.load_state_dict(state["ema"])
         start = int(state["step"])
         logs = {k: float(v) for k, v in state.get("logs", {}).items()}
         val_loss = float(state.get("val_x0_mse", math.nan))  # the curve repeats it until the next validation
@@ -167,6 +204,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
             rng = np.random.default_rng(tcfg.seed + ranks.rank + start)
     if ranks.distributed:
         broadcast_parameters(model)  # identical starting weights on every rank
+        if ema is not None and start == 0:
+            ema = WeightEMA(model, ema.decay)
         torch.manual_seed(tcfg.seed + ranks.rank + start)  # each rank its own timesteps and noise
     if paths.live is not None and start > 0 and ranks.is_main:
         truncate_curves(paths.live, start)
@@ -177,16 +216,19 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                        disable=not (progress and ranks.is_main), initial=start, total=tcfg.steps)
     if val_batch is not None and device != "cpu":
         val_batch = {k: v.to(device) for k, v in val_batch.items()}
+    shipped = model if ema is None else ema.model  # what is validated and written as generator.pt
     for step in bar:
         batch = data.sample_batch(rng, tcfg.batch_size, tcfg.max_frames)
         if device != "cpu":
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
         logs = train_step(model, opt, params, batch, warmup_lr(step, tcfg.lr, tcfg.warmup), tcfg.grad_clip)
+        if ema is not None:
+            ema.update(model)
         done = step + 1
         if not ranks.is_main:
             continue
         if val_batch is not None and (done % tcfg.val_every == 0 or done == tcfg.steps):
-            val_loss = validation_loss(model, val_batch, tcfg.seed)
+            val_loss = validation_loss(shipped, val_batch, tcfg.seed)
         if done % tcfg.log_every == 0 or done == tcfg.steps:
             row = {**logs, "val_x0_mse": val_loss, "lr": warmup_lr(step, tcfg.lr, tcfg.warmup)}
             history.append({"step": done, **row})
@@ -200,9 +242,9 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
             save_checkpoint(ckpt_path, {"signature": sig, "step": done, "model": model.state_dict(),
                                         "optimizer": opt.state_dict(), "numpy_rng": rng_state(rng),
                                         "torch_rng": torch.get_rng_state(), "logs": dict(logs),
-                                        "val_x0_mse": val_loss})
+                                        "val_x0_mse": val_loss, **({"ema": ema.state_dict()} if ema else {})})
     if val_batch is not None and ranks.is_main:
-        val_loss = validation_loss(model, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
+        val_loss = validation_loss(shipped, val_batch, tcfg.seed)  # of the final model, also when nothing was left to run
     if live is not None:
         # nothing ran in this call: leave the final figures in the live folder unless it already has them
         if start >= tcfg.steps and live.summary.get("step") != tcfg.steps:
@@ -213,7 +255,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         live.end()
     fps = float(load_clips(paths.features)["fps"].iloc[0])
     if ranks.is_main:
-        save_generator(paths.out, model, gcfg, tcfg, paths.stats, fps)
+        save_generator(paths.out, shipped, gcfg, tcfg, paths.stats, fps)
     return {"steps": tcfg.steps, "resumed_from": start, "train_clips": len(data),
             "final_loss": logs.get("loss"), "final_x0_mse": logs.get("x0_mse"),
             "val_x0_mse": None if math.isnan(val_loss) else val_loss, "parameters": sum(p.numel() for p in model.parameters()),
