@@ -170,6 +170,7 @@ train_diffusion:          # the generator at the paper's size (appendix "Motion 
     cond_drop: 0.1
     diffusion_steps: 1000
     max_frames: 300
+    temporal_kernel: 3    # frame convolutions (paper: 1, per frame; measured at the CPU size, docs/generator.md)
 
 evaluator:                # contrastive text-motion evaluator (TMR-style), trained on the train split only
   seed: 0
@@ -273,6 +274,11 @@ domain_rand:              # paper, GMT appendix "Domain randomization"
   push_interval_s: [1.0, 3.0]
   push_lin_vel: 0.5
   push_ang_vel: 0.78
+  reset_pos: [0.0, 0.0, 0.0]      # reset-state noise, +- half-ranges (not in the paper; mjlab: 0.05, 0.05, 0.01 m)
+  reset_rpy: [0.0, 0.0, 0.0]      # root roll, pitch, yaw (rad; mjlab: 0.1, 0.1, 0.2)
+  reset_lin_vel: [0.0, 0.0, 0.0]  # m/s (mjlab: 0.5, 0.5, 0.2)
+  reset_ang_vel: [0.0, 0.0, 0.0]  # rad/s (mjlab: 0.52, 0.52, 0.78)
+  reset_joint_pos: 0.0            # rad per joint (mjlab: 0.1); docs/tracker.md
 
 train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table)
   num_envs: 8192

@@ -167,6 +167,7 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
     cond_drop: 0.1
     diffusion_steps: 1000
     max_frames: 300
+    temporal_kernel: 3    # frames of the input projection / FFN convolutions (paper: 1, per frame); jitter 110 -> ~11 rad/s2 (docs/generator.md)
 
 evaluator:                # contrastive text-motion evaluator (TMR-style), trained on the train split only
   seed: 0
@@ -270,6 +271,11 @@ domain_rand:              # paper, GMT appendix "Domain randomization"
   push_interval_s: [1.0, 3.0]
   push_lin_vel: 0.5
   push_ang_vel: 0.78
+  reset_pos: [0.0, 0.0, 0.0]      # reset-state noise, +- half-ranges (not in the paper; mjlab: 0.05, 0.05, 0.01 m)
+  reset_rpy: [0.0, 0.0, 0.0]      # root roll, pitch, yaw (rad; mjlab: 0.1, 0.1, 0.2)
+  reset_lin_vel: [0.0, 0.0, 0.0]  # m/s (mjlab: 0.5, 0.5, 0.2)
+  reset_ang_vel: [0.0, 0.0, 0.0]  # rad/s (mjlab: 0.52, 0.52, 0.78)
+  reset_joint_pos: 0.0            # rad per joint (mjlab: 0.1); docs/tracker.md
 
 train_gmt:                # PPO with rsl-rl (paper, GMT appendix PPO table); CPU-sized run, see params.paper.yaml
   num_envs: 128

@@ -249,6 +249,39 @@ def test_padding_frames_do_not_affect_valid_frames(gen: Generator) -> None:
     assert not torch.allclose(y1[1, :7], y3[1, :7], atol=1e-3)
 
 
+def test_frame_convolutions_see_their_neighbours_and_never_padding() -> None:
+    """``temporal_kernel`` 3: the input projection and every FFN's first layer mix a frame with its neighbours
+    (a frame's output moves when only its neighbour's input does, attention and TP-MoE off); padded frames still
+    never reach valid ones; kernel 1 keeps the paper's per-frame ``nn.Linear`` (its checkpoints' keys)."""
+    from phygile.gen.denoiser import FrameConv
+
+    torch.manual_seed(0)
+    g3 = randomize(Generator(tiny_cfg(temporal_kernel=3))).eval()
+    assert isinstance(g3.denoiser.in_proj, FrameConv) and isinstance(g3.denoiser.layers[0].ffn[0], FrameConv)
+    assert isinstance(Generator(tiny_cfg()).denoiser.in_proj, nn.Linear)
+    x_t, t, fm, emb, tm = _denoise_inputs(g3, [12, 7], [4, 6])
+    cond = g3.conditioner(emb, tm)
+    with torch.no_grad():
+        y1, _ = g3.denoise(x_t, t, cond, fm)
+        x2 = x_t.clone()
+        x2[1, 7:] = 1e3 * torch.randn(5, FEAT)
+        y2, _ = g3.denoise(x2, t, cond, fm)
+    torch.testing.assert_close(y1[fm], y2[fm], rtol=1e-5, atol=1e-5)
+    local = randomize(Generator(tiny_cfg(temporal_kernel=3, moe_enabled=False))).eval()  # TP-MoE's mask: a max
+    for layer in local.denoiser.layers:  # no attention: frames interact through the convolutions only
+        layer.self_attn = lambda x, frame_mask: torch.zeros_like(x)
+    cond = local.conditioner(emb, tm)
+    x3 = x_t.clone()
+    x3[0, 5] += 1.0
+    with torch.no_grad():
+        y0, _ = local.denoise(x_t, t, cond, fm)
+        y3, _ = local.denoise(x3, t, cond, fm)
+    moved = (y3[0] - y0[0]).abs().amax(-1) > 1e-6
+    assert moved[2:9].all() and not moved[:2].any() and not moved[9:].any()  # input + 2 layers of 3 taps: ±3 frames
+    with pytest.raises(ValueError, match="temporal_kernel"):
+        tiny_cfg(temporal_kernel=2)
+
+
 def test_padding_tokens_do_not_affect_output(gen: Generator) -> None:
     x_t, t, fm, emb, tm = _denoise_inputs(gen, [10, 10], [3, 5], N=5)
     emb2 = torch.cat([emb, torch.zeros(2, 4, ENC)], dim=1)

@@ -94,6 +94,16 @@ def test_reset_is_exactly_on_reference(robot, lib, cfg):
     assert sum(float(extras["log"][f"Reward/{k}"]) for k in TRACKING) > 0.8 * best
 
 
+def test_reset_state_noise_starts_episodes_off_the_reference(robot, lib, cfg):
+    noisy = DomainRandConfig(reset_pos=(0.05, 0.05, 0.01), reset_rpy=(0.1, 0.1, 0.2), reset_joint_pos=0.1)
+    env = _env(robot, lib, cfg, n=6, dr=noisy)
+    state, ref = env.sim.state(), ref_to_sim_state(env.reference())
+    off = (state.qpos - ref.qpos).abs()
+    assert float(off[:, :2].max()) <= 0.05 + 1e-6 and float(off[:, :2].max()) > 0.01
+    assert 1e-3 < float(off[:, 7:].max()) <= 0.1 + 1e-6
+    assert torch.allclose(env._reset_qpos.float(), state.qpos, atol=1e-6)  # the divergence fallback is that start
+
+
 def test_fallen_robot_terminates(robot, lib, cfg):
     env = _env(robot, lib, cfg, dr=DomainRandConfig(enabled=False))
     state = env.sim.state()

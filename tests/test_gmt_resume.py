@@ -33,10 +33,11 @@ from phygile.sim.randomization import DomainRandConfig
 RUN = replace(TINY, iterations=5, save_interval=2, num_envs=3, eval_steps=5)
 
 
-def _train(robot, cfg, files, out: Path, live: Path | None, iterations: int) -> dict:
+def _train(robot, cfg, files, out: Path, live: Path | None, iterations: int,
+           dr: DomainRandConfig | None = None) -> dict:
     motions, difficulty, features = files
-    return train_gmt(replace(RUN, iterations=iterations), cfg, DomainRandConfig(), robot, motions, difficulty, out,
-                     live_dir=live, features_dir=features)
+    return train_gmt(replace(RUN, iterations=iterations), cfg, dr or DomainRandConfig(), robot, motions, difficulty,
+                     out, live_dir=live, features_dir=features)
 
 
 def _curves(live: Path) -> dict[str, str]:
@@ -119,17 +120,18 @@ def test_killed_and_resumed_run_equals_uninterrupted(robot, train_files, tmp_pat
     from phygile.gmt import GMTConfig
 
     gmt = GMTConfig()
+    dr = DomainRandConfig(reset_pos=(0.05, 0.05, 0.01), reset_joint_pos=0.1)  # its random stream resumes too
     ref_out, ref_live = tmp_path / "ref", tmp_path / "ref_live"
-    m_ref = _train(robot, gmt, train_files, ref_out, ref_live, 5)
+    m_ref = _train(robot, gmt, train_files, ref_out, ref_live, 5, dr)
 
     out, live = tmp_path / "run", tmp_path / "live"
-    _train(robot, gmt, train_files, out, live, 3)  # iterations 0..2: checkpoints model_0, model_2
+    _train(robot, gmt, train_files, out, live, 3, dr)  # iterations 0..2: checkpoints model_0, model_2
     ck = out / "checkpoints"
     # what a kill during iteration 3 leaves: curve rows past the checkpoint and a checkpoint cut short
     for tsv in (live / "plots" / "metrics").rglob("*.tsv"):
         tsv.write_text(tsv.read_text() + "3\t123.0\n")
     (ck / "model_3.pt").write_bytes(b"cut short")
-    m = _train(robot, gmt, train_files, out, live, 5)
+    m = _train(robot, gmt, train_files, out, live, 5, dr)
 
     assert m["start_iteration"] == 3 and m["iterations_run"] == 2
     assert (ck / "unreadable" / "model_3.pt").is_file()  # set aside, not deleted

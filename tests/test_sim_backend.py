@@ -238,3 +238,59 @@ def test_randomization_disabled_and_params(robot: G1) -> None:
         DomainRandConfig.from_params({"friction": 1.0})
     with pytest.raises(ValueError):
         DomainRandConfig(restitution=(0.5, 0.1))
+
+
+MJLAB_RESET = {"reset_pos": [0.05, 0.05, 0.01], "reset_rpy": [0.1, 0.1, 0.2], "reset_lin_vel": [0.5, 0.5, 0.2],
+               "reset_ang_vel": [0.52, 0.52, 0.78], "reset_joint_pos": 0.1}
+
+
+def test_reset_noise_stays_in_its_ranges_and_frames(robot: G1) -> None:
+    from phygile.core.rotations_torch import quat_conj, quat_mul, quat_rotate
+    from phygile.sim.randomization import perturb_reset_state
+
+    cfg = DomainRandConfig.from_params(MJLAB_RESET)
+    n = 256
+    g = torch.Generator().manual_seed(0)
+    qpos = torch.from_numpy(stand_qpos(robot)).double().expand(n, -1).clone()
+    yaw = torch.rand(n, generator=g, dtype=torch.float64) * 6.0
+    qpos[:, 3:7] = torch.stack([(yaw / 2).cos(), 0 * yaw, 0 * yaw, (yaw / 2).sin()], -1)  # any heading
+    qvel = torch.randn(n, 35, generator=g, dtype=torch.float64)
+    rng = torch.from_numpy(robot.model.jnt_range[1:30].copy())
+    q, v = perturb_reset_state(cfg, qpos, qvel, rng, torch.Generator().manual_seed(1))
+    dp = (q[:, :3] - qpos[:, :3]).abs().amax(0)
+    assert (dp <= torch.tensor(cfg.reset_pos, dtype=torch.float64)).all() and (dp > 0.6 * torch.tensor(cfg.reset_pos)).all()
+    assert torch.allclose(q[:, 3:7].norm(dim=-1), torch.ones(n, dtype=torch.float64))
+    delta = quat_mul(q[:, 3:7], quat_conj(qpos[:, 3:7]))  # the world-frame rotation applied
+    angle = 2 * torch.atan2(delta[:, 1:].norm(dim=-1), delta[:, 0].abs())
+    assert float(angle.max()) <= float(np.linalg.norm(cfg.reset_rpy)) + 1e-9 and float(angle.min()) > 0
+    # world-frame yaw noise: the heading moves by at most reset_rpy's yaw (plus what roll/pitch tilt adds)
+    dv = (v[:, :3] - qvel[:, :3]).abs().amax(0)
+    assert (dv <= torch.tensor(cfg.reset_lin_vel, dtype=torch.float64)).all()
+    dw = (quat_rotate(q[:, 3:7], v[:, 3:6]) - quat_rotate(qpos[:, 3:7], qvel[:, 3:6])).abs().amax(0)
+    assert (dw <= torch.tensor(cfg.reset_ang_vel, dtype=torch.float64) + 1e-9).all()
+    assert (dw > 0.6 * torch.tensor(cfg.reset_ang_vel, dtype=torch.float64)).all()
+    dj = q[:, 7:] - qpos[:, 7:]
+    assert float(dj.abs().max()) <= 0.1 + 1e-12 and float(dj.abs().max()) > 0.09
+    assert ((q[:, 7:] >= rng[:, 0]) & (q[:, 7:] <= rng[:, 1])).all()
+    assert torch.equal(v[:, 6:], qvel[:, 6:])  # joint velocities untouched
+    q2, v2 = perturb_reset_state(cfg, qpos, qvel, rng, torch.Generator().manual_seed(1))
+    assert torch.equal(q, q2) and torch.equal(v, v2)
+    with pytest.raises(ValueError, match=r"domain_rand\.reset_rpy"):
+        DomainRandConfig.from_params({"reset_rpy": [0.1, -0.1, 0.0]})
+    with pytest.raises(ValueError, match=r"domain_rand\.reset_joint_pos"):
+        DomainRandConfig.from_params({"reset_joint_pos": -0.1})
+
+
+def test_reset_noise_off_by_default_and_with_randomization(robot: G1) -> None:
+    qpos = torch.from_numpy(stand_qpos(robot)).double().expand(2, -1).clone()
+    qvel = torch.zeros(2, 35, dtype=torch.float64)
+    for cfg in (DomainRandConfig(), DomainRandConfig.from_params({**MJLAB_RESET, "enabled": False})):
+        q, v = DomainRandomizer(cfg, MujocoBatchSim(robot, 2, nthread=1), seed=0).reset_state(qpos, qvel)
+        assert q is qpos and v is qvel
+    plain = DomainRandomizer(DomainRandConfig(), MujocoBatchSim(robot, 2, nthread=1), seed=0)
+    noisy = DomainRandomizer(DomainRandConfig.from_params(MJLAB_RESET), MujocoBatchSim(robot, 2, nthread=1), seed=0)
+    q, _ = noisy.reset_state(qpos, qvel)
+    assert not torch.equal(q, qpos)
+    # its own random stream: the startup parameters and the push schedule are those of the run without it
+    assert torch.equal(plain.params.joint_offset, noisy.params.joint_offset)
+    assert [plain.pushes.step()[1].tolist() for _ in range(200)] == [noisy.pushes.step()[1].tolist() for _ in range(200)]

@@ -45,6 +45,7 @@ class GenConfig:
     pool_heads: int = 4  # heads of the summary-token attention pooling
     pos_encoding: str = "learned"  # "learned" (max_frames table) | "sinusoidal"
     max_frames: int = 300  # longest sequence (10 s at 30 fps)
+    temporal_kernel: int = 1  # frames seen by the input projection and each FFN's first layer (1 = per frame, the paper)
     # TP-MoE
     moe_enabled: bool = True
     moe_experts: int = 12  # K
@@ -66,6 +67,8 @@ class GenConfig:
             )
         if self.pos_encoding not in ("learned", "sinusoidal"):
             raise ValueError(f"pos_encoding must be 'learned' or 'sinusoidal', got {self.pos_encoding!r}")
+        if self.temporal_kernel < 1 or self.temporal_kernel % 2 == 0:
+            raise ValueError(f"temporal_kernel must be odd and >= 1, got {self.temporal_kernel}")
         if self.moe_impl not in ("auto", "basis", "mixed"):
             raise ValueError(f"moe_impl must be auto|basis|mixed, got {self.moe_impl!r}")
         if self.moe_top_k is not None and not 1 <= self.moe_top_k <= self.moe_experts:

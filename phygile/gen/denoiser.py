@@ -1,20 +1,26 @@
 """Transformer denoiser m̂_θ(m_t, t, l) predicting clean motion (paper appendix "Motion Generation Module").
 
-    h⁰ = W_in m_t + PE                           (262 → d, learned or sinusoidal frame positions)
+    h⁰ = W_in ∗ m_t + PE                         (262 → d, learned or sinusoidal frame positions)
     c  = MLP(sinusoidal(t))                      (timestep conditioning vector)
     per layer (DiT adaLN-Zero: LayerNorm without affine, (shift, scale, gate) = Linear(SiLU(c)), zero-init):
         h += g₁ · SelfAttn(mod₁(h))              masked over padded frames (key padding mask)
         h += g₂ · CrossAttn(mod₂(h), memory)     explicit softmax(QKᵀ/√d_h) → weights A (B, T, 1+N)
-        h += g₃ · FFN(mod₃(h))                   GELU
+        h += g₃ · W₂ GELU(W₁ ∗ mod₃(h))          FFN
         h += g₄ · TPMoE(mod₄(h), c_i, A[..., 1:]) text-token-specific experts (if enabled)
     m̂_0 = W_out mod_out(h)                       (d → 262, zero-init)
+
+``∗`` is a 1-D convolution over frames of ``temporal_kernel`` taps (zero padding at the sequence ends and at
+padded frames; 1 = the paper's per-frame linear layer): a temporal inductive bias that a transformer of this
+size does not learn in a CPU budget of steps: with 3 taps the sampled motion's joint acceleration falls about
+tenfold, to about twice ground truth's (docs/generator.md "Temporal convolutions").
 
 The TP-MoE spatial mask uses the head-averaged cross-attention weights of the N *token* slots; the
 summary slot (index 0 of the memory) is excluded, so A_ti over tokens sums to ≤ 1 (the rest went to the
 summary). The TP-MoE branch is adaLN-modulated like the others (a choice of this implementation: it makes
 the expert branch start at zero, as adaLN-Zero does for every sublayer). Every operation is per frame
-except the self-attention (keys masked) and the spatial mask's max (over valid frames only), so values at
-padded frames never influence valid frames; outputs at padded frames are set to zero.
+except the self-attention (keys masked), the spatial mask's max (over valid frames only) and the frame
+convolutions (their inputs zeroed at padded frames), so values at padded frames never influence valid frames;
+outputs at padded frames are set to zero.
 """
 
 from __future__ import annotations
@@ -35,13 +41,34 @@ def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch
     return x * (1 + scale[:, None]) + shift[:, None]
 
 
+class FrameConv(nn.Module):
+    """(B, T, C_in) → (B, T, C_out): a 1-D convolution over frames, ``kernel`` taps (odd), zero padding."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x.transpose(1, 2)).transpose(1, 2)
+
+
+def frame_layer(c_in: int, c_out: int, kernel: int) -> nn.Module:
+    """The per-frame ``nn.Linear`` at ``kernel`` 1 (the paper's, and its checkpoints' keys), else :class:`FrameConv`."""
+    return nn.Linear(c_in, c_out) if kernel == 1 else FrameConv(c_in, c_out, kernel)
+
+
+def masked(x: torch.Tensor, frame_mask: torch.Tensor, kernel: int) -> torch.Tensor:
+    """``x`` zeroed at padded frames before a frame convolution (a per-frame layer needs no mask)."""
+    return x if kernel == 1 else x * frame_mask[..., None].to(x.dtype)
+
+
 class DecoderLayer(nn.Module):
     """adaLN-Zero decoder block: self-attention, cross-attention, FFN and (optionally) TP-MoE."""
 
     def __init__(self, cfg: GenConfig) -> None:
         super().__init__()
         d = cfg.d_model
-        self.d, self.heads, self.dropout_p = d, cfg.n_heads, cfg.dropout
+        self.d, self.heads, self.dropout_p, self.kernel = d, cfg.n_heads, cfg.dropout, cfg.temporal_kernel
         self.n_sub = 4 if cfg.moe_enabled else 3
         self.norm = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
         self.ada = nn.Linear(d, 3 * self.n_sub * d)
@@ -53,7 +80,7 @@ class DecoderLayer(nn.Module):
         self.ca_kv = nn.Linear(d, 2 * d)
         self.ca_out = nn.Linear(d, d)
         self.ffn = nn.Sequential(
-            nn.Linear(d, cfg.ffn_dim), nn.GELU(), Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, d)
+            frame_layer(d, cfg.ffn_dim, cfg.temporal_kernel), nn.GELU(), Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, d)
         )
         self.moe = (
             TPMoE(
@@ -117,7 +144,8 @@ class DecoderLayer(nn.Module):
         h = h + gate[0][:, None] * self.drop(self.self_attn(modulate(self.norm(h), shift[0], scale[0]), frame_mask))
         y, attn = self.cross_attn(modulate(self.norm(h), shift[1], scale[1]), memory, memory_mask)
         h = h + gate[1][:, None] * self.drop(y)
-        h = h + gate[2][:, None] * self.drop(self.ffn(modulate(self.norm(h), shift[2], scale[2])))
+        x = masked(modulate(self.norm(h), shift[2], scale[2]), frame_mask, self.kernel)
+        h = h + gate[2][:, None] * self.drop(self.ffn(x))
         aux: dict[str, torch.Tensor] = {}
         if self.moe is not None:
             x = modulate(self.norm(h), shift[3], scale[3])
@@ -133,7 +161,7 @@ class Denoiser(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.d_model
-        self.in_proj = nn.Linear(cfg.feat_dim, d)
+        self.in_proj = frame_layer(cfg.feat_dim, d, cfg.temporal_kernel)
         self.pos = nn.Parameter(torch.randn(cfg.max_frames, d) * 0.02) if cfg.pos_encoding == "learned" else None
         self.t_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         self.in_drop = Dropout(cfg.dropout)
@@ -172,7 +200,8 @@ class Denoiser(nn.Module):
         if frame_mask is None:
             frame_mask = torch.ones(B, T, dtype=torch.bool, device=x_t.device)
         frame_mask, memory_mask, token_mask = frame_mask.bool(), memory_mask.bool(), token_mask.bool()
-        h = self.in_drop(self.in_proj(x_t) + self.positions(T, x_t.device)[None])
+        h = self.in_drop(self.in_proj(masked(x_t, frame_mask, self.cfg.temporal_kernel))
+                         + self.positions(T, x_t.device)[None])
         c = self.t_mlp(timestep_embedding(t, self.cfg.d_model))
         layer_aux = []
         for layer in self.layers:

@@ -97,17 +97,18 @@ class WeightEMA:
     def __init__(self, model: torch.nn.Module, decay: float) -> None:
         self.model = copy.deepcopy(model).eval().requires_grad_(False)
         self.decay, self.updates = decay, 0
+        dst = self.model.state_dict()
+        self._floats = [k for k, v in dst.items() if v.is_floating_point()]
+        self._others = [k for k, v in dst.items() if not v.is_floating_point()]
 
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
         self.updates += 1
         d = min(self.decay, (1 + self.updates) / (10 + self.updates))
         src, dst = model.state_dict(), self.model.state_dict()
-        floats = [k for k, v in dst.items() if v.is_floating_point()]
-        torch._foreach_lerp_([dst[k] for k in floats], [src[k] for k in floats], 1.0 - d)
-        for k, v in dst.items():
-            if not v.is_floating_point():
-                v.copy_(src[k])
+        torch._foreach_lerp_([dst[k] for k in self._floats], [src[k] for k in self._floats], 1.0 - d)
+        for k in self._others:
+            dst[k].copy_(src[k])
 
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "updates": self.updates}
@@ -174,6 +175,8 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
                           tcfg.min_frames, tcfg.mirror, tcfg.side_canonical)
     val_batch = validation_batch(paths.features, paths.motions, stats, encoder, paths.difficulty, tcfg)
     model = Generator(gcfg).to(device)
+    if ranks.distributed:
+        broadcast_parameters(model)  # identical starting weights on every rank (a resume then loads the same state)
     ema = WeightEMA(model, tcfg.ema_decay) if tcfg.ema_decay else None
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     params = list(model.parameters())
@@ -203,9 +206,6 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
         else:
             rng = np.random.default_rng(tcfg.seed + ranks.rank + start)
     if ranks.distributed:
-        broadcast_parameters(model)  # identical starting weights on every rank
-        if ema is not None and start == 0:
-            ema = WeightEMA(model, ema.decay)
         torch.manual_seed(tcfg.seed + ranks.rank + start)  # each rank its own timesteps and noise
     if paths.live is not None and start > 0 and ranks.is_main:
         truncate_curves(paths.live, start)

@@ -148,7 +148,7 @@ class TrackingEnv(VecEnv):
         clip, frame = clip.to(self.device), frame.to(self.device)
         self.clip[ids], self.start_frame[ids] = clip, frame
         init = ref_to_sim_state(self.motion_lib.frames(clip, frame))
-        qpos, qvel = init.qpos.double(), init.qvel.double()
+        qpos, qvel = self.domain_rand.reset_state(init.qpos.double(), init.qvel.double())
         self.sim.reset(ids, qpos, qvel)
         self._reset_qpos[ids], self._reset_qvel[ids] = qpos, qvel
         self.sim.set_fallback_state(self._reset_qpos, self._reset_qvel)  # divergence → back to this start

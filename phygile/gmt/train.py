@@ -302,6 +302,7 @@ def run_state(runner: OnPolicyRunner) -> dict[str, Any]:
         "torch_rng": torch.get_rng_state(),
         "env_rng": env.generator.get_state(),
         "domain_rand_rng": env.domain_rand.gen.get_state(),
+        "reset_noise_rng": env.domain_rand.reset_gen.get_state(),
         "rewbuffer": [float(v) for v in lg.rewbuffer],
         "lenbuffer": [float(v) for v in lg.lenbuffer],
     }
@@ -323,6 +324,8 @@ def restore_run_state(runner: OnPolicyRunner, state: dict[str, Any], stage_two: 
     torch.set_rng_state(state["torch_rng"])
     env.generator.set_state(state["env_rng"])
     env.domain_rand.gen.set_state(state["domain_rand_rng"])
+    if "reset_noise_rng" in state:  # checkpoints of 2026-12-24 and later
+        env.domain_rand.reset_gen.set_state(state["reset_noise_rng"])
     lg.rewbuffer = deque(state["rewbuffer"], maxlen=lg.rewbuffer.maxlen)
     lg.lenbuffer = deque(state["lenbuffer"], maxlen=lg.lenbuffer.maxlen)
     if hasattr(env.sampler, "load_state_dict"):

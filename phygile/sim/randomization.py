@@ -47,6 +47,8 @@ if TYPE_CHECKING:
     Simulator = MujocoBatchSim | MujocoWarpSim
 
 Range = tuple[float, float]
+#: the (x, y, z) half-ranges of the reset-state noise (``DomainRandConfig``; with ``reset_joint_pos``)
+RESET_NOISE = ("reset_pos", "reset_rpy", "reset_lin_vel", "reset_ang_vel")
 
 
 @dataclass
@@ -64,15 +66,26 @@ class DomainRandConfig:
     push_interval_s: Range = (1.0, 3.0)
     push_lin_vel: float = 0.5  # ± m/s per world axis
     push_ang_vel: float = 0.78  # ± rad/s per world axis
+    # reset-state noise (not in the paper; mjlab's tracking task: 0.05, 0.05, 0.01 / 0.1, 0.1, 0.2 / 0.5, 0.5, 0.2 /
+    # 0.52, 0.52, 0.78 / 0.1): the reference state a training episode starts from, perturbed
+    reset_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ± m, root x, y, z (world)
+    reset_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ± rad, root roll, pitch, yaw (world axes)
+    reset_lin_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ± m/s, root (world)
+    reset_ang_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ± rad/s, root (world axes)
+    reset_joint_pos: float = 0.0  # ± rad per joint, clipped to the joint's range
 
     def __post_init__(self) -> None:
-        for name in ("friction_static", "friction_dynamic", "restitution", "push_interval_s", "torso_com_offset"):
+        for name in ("friction_static", "friction_dynamic", "restitution", "push_interval_s", "torso_com_offset",
+                     *RESET_NOISE):
             value = tuple(float(v) for v in getattr(self, name))
             setattr(self, name, value)
-            if name != "torso_com_offset" and (len(value) != 2 or value[0] > value[1]):
+            if name in RESET_NOISE or name == "torso_com_offset":
+                if len(value) != 3 or min(value) < 0:
+                    raise ValueError(f"domain_rand.{name}: expected 3 half-ranges >= 0, got {value}")
+            elif len(value) != 2 or value[0] > value[1]:
                 raise ValueError(f"domain_rand.{name}: expected [low, high] with low <= high, got {value}")
-        if len(self.torso_com_offset) != 3:
-            raise ValueError("domain_rand.torso_com_offset: expected 3 values (x, y, z)")
+        if self.reset_joint_pos < 0:
+            raise ValueError(f"domain_rand.reset_joint_pos: a half-range >= 0, got {self.reset_joint_pos}")
         if not 0.0 <= self.restitution[0] <= self.restitution[1] < 1.0:
             raise ValueError("domain_rand.restitution must lie in [0, 1)")
 
@@ -177,6 +190,40 @@ class PushScheduler:
         return ids, lin, ang
 
 
+def perturb_reset_state(cfg: DomainRandConfig, qpos: torch.Tensor, qvel: torch.Tensor, joint_range: torch.Tensor,
+                        gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reset-state noise (mjlab's tracking task; ``cfg.reset_*``): a reference state (qpos (n, 36), qvel (n, 35),
+    float64) with uniform noise on the root position, orientation (roll/pitch/yaw about world axes, applied as a
+    world-frame rotation q ← Δq ⊗ q), linear and angular velocity (world frame; MuJoCo's free joint holds the
+    angular velocity in the body frame) and joint positions (clipped to ``joint_range`` (29, 2)).
+    Draw order fixed (position, orientation, linear, angular, joints): deterministic by ``gen``."""
+    from phygile.core.rotations_torch import quat_mul, quat_normalize, quat_rotate, quat_rotate_inv
+
+    n = qpos.shape[0]
+
+    def box(half: Any, shape: tuple[int, ...]) -> torch.Tensor:
+        h = torch.as_tensor(half, dtype=torch.float64)
+        return _uniform(gen, shape, -h, h).to(qpos.device)
+
+    q, v = qpos.clone(), qvel.clone()
+    q[:, :3] += box(cfg.reset_pos, (n, 3))
+    rpy = box(cfg.reset_rpy, (n, 3))
+    half = 0.5 * rpy
+    zero = torch.zeros_like(half[:, 0])
+    qx = torch.stack([half[:, 0].cos(), half[:, 0].sin(), zero, zero], -1)
+    qy = torch.stack([half[:, 1].cos(), zero, half[:, 1].sin(), zero], -1)
+    qz = torch.stack([half[:, 2].cos(), zero, zero, half[:, 2].sin()], -1)
+    old = qpos[:, 3:7]
+    q[:, 3:7] = quat_normalize(quat_mul(quat_mul(quat_mul(qz, qy), qx), old))
+    v[:, :3] += box(cfg.reset_lin_vel, (n, 3))
+    ang_w = quat_rotate(old, qvel[:, 3:6]) + box(cfg.reset_ang_vel, (n, 3))
+    v[:, 3:6] = quat_rotate_inv(q[:, 3:7], ang_w)
+    joints = q[:, 7:] + box(cfg.reset_joint_pos, (n, q.shape[1] - 7))
+    rng = joint_range.to(qpos.device, torch.float64)
+    q[:, 7:] = torch.minimum(torch.maximum(joints, rng[:, 0]), rng[:, 1])
+    return q, v
+
+
 class DomainRandomizer:
     """Startup parameters + pushes for one simulator (:class:`MujocoBatchSim` or :class:`MujocoWarpSim`),
     deterministic from ``seed``.
@@ -194,6 +241,17 @@ class DomainRandomizer:
         else:  # same random stream, neutral values: the model is left as it is
             self.params.joint_offset.zero_()
         self.pushes = PushScheduler(cfg, sim.num_envs, sim.dt, self.gen)
+        # the reset-state noise has its own stream: switching it on leaves the parameters and pushes as they were
+        self.reset_gen = torch.Generator().manual_seed(int(seed) + 2)
+        self.reset_noise = cfg.enabled and (any(max(getattr(cfg, k)) > 0 for k in RESET_NOISE)
+                                            or cfg.reset_joint_pos > 0)
+        self.joint_range = torch.as_tensor(np.asarray(sim.model.jnt_range)[1:1 + NUM_DOF], dtype=torch.float64)
+
+    def reset_state(self, qpos: torch.Tensor, qvel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The state an episode starts from: the reference state, with the reset-state noise when it is on."""
+        if not self.reset_noise:
+            return qpos, qvel
+        return perturb_reset_state(self.cfg, qpos, qvel, self.joint_range, self.reset_gen)
 
     @property
     def joint_offset(self) -> torch.Tensor:
