@@ -233,7 +233,10 @@ def test_output_shapes(gen: Generator) -> None:
     assert d2(x_t, t, cond.memory, cond.memory_mask, cond.token_emb, cond.token_mask, fm)[0].shape == x0.shape
 
 
-def test_padding_frames_do_not_affect_valid_frames(gen: Generator) -> None:
+@pytest.mark.parametrize("kernel", [1, 3])  # per-frame layers, frame convolutions (temporal_kernel)
+def test_padding_frames_do_not_affect_valid_frames(kernel: int) -> None:
+    torch.manual_seed(0)
+    gen = randomize(Generator(tiny_cfg(temporal_kernel=kernel))).eval()
     x_t, t, fm, emb, tm = _denoise_inputs(gen, [12, 7], [4, 6])
     cond = gen.conditioner(emb, tm)
     with torch.no_grad():
@@ -249,27 +252,20 @@ def test_padding_frames_do_not_affect_valid_frames(gen: Generator) -> None:
     assert not torch.allclose(y1[1, :7], y3[1, :7], atol=1e-3)
 
 
-def test_frame_convolutions_see_their_neighbours_and_never_padding() -> None:
+def test_frame_convolutions_see_their_neighbours() -> None:
     """``temporal_kernel`` 3: the input projection and every FFN's first layer mix a frame with its neighbours
-    (a frame's output moves when only its neighbour's input does, attention and TP-MoE off); padded frames still
-    never reach valid ones; kernel 1 keeps the paper's per-frame ``nn.Linear`` (its checkpoints' keys)."""
+    (a frame's output moves when only its neighbour's input does, attention and TP-MoE off; padding: the test
+    above); kernel 1 keeps the paper's per-frame ``nn.Linear`` (its checkpoints' keys)."""
     from phygile.gen.denoiser import FrameConv
 
     torch.manual_seed(0)
-    g3 = randomize(Generator(tiny_cfg(temporal_kernel=3))).eval()
+    g3 = Generator(tiny_cfg(temporal_kernel=3))
     assert isinstance(g3.denoiser.in_proj, FrameConv) and isinstance(g3.denoiser.layers[0].ffn[0], FrameConv)
     assert isinstance(Generator(tiny_cfg()).denoiser.in_proj, nn.Linear)
-    x_t, t, fm, emb, tm = _denoise_inputs(g3, [12, 7], [4, 6])
-    cond = g3.conditioner(emb, tm)
-    with torch.no_grad():
-        y1, _ = g3.denoise(x_t, t, cond, fm)
-        x2 = x_t.clone()
-        x2[1, 7:] = 1e3 * torch.randn(5, FEAT)
-        y2, _ = g3.denoise(x2, t, cond, fm)
-    torch.testing.assert_close(y1[fm], y2[fm], rtol=1e-5, atol=1e-5)
     local = randomize(Generator(tiny_cfg(temporal_kernel=3, moe_enabled=False))).eval()  # TP-MoE's mask: a max
     for layer in local.denoiser.layers:  # no attention: frames interact through the convolutions only
         layer.self_attn = lambda x, frame_mask: torch.zeros_like(x)
+    x_t, t, fm, emb, tm = _denoise_inputs(local, [12, 7], [4, 6])
     cond = local.conditioner(emb, tm)
     x3 = x_t.clone()
     x3[0, 5] += 1.0
