@@ -263,7 +263,6 @@ def test_reset_noise_stays_in_its_ranges_and_frames(robot: G1) -> None:
     delta = quat_mul(q[:, 3:7], quat_conj(qpos[:, 3:7]))  # the world-frame rotation applied
     angle = 2 * torch.atan2(delta[:, 1:].norm(dim=-1), delta[:, 0].abs())
     assert float(angle.max()) <= float(np.linalg.norm(cfg.reset_rpy)) + 1e-9 and float(angle.min()) > 0
-    # world-frame yaw noise: the heading moves by at most reset_rpy's yaw (plus what roll/pitch tilt adds)
     dv = (v[:, :3] - qvel[:, :3]).abs().amax(0)
     assert (dv <= torch.tensor(cfg.reset_lin_vel, dtype=torch.float64)).all()
     dw = (quat_rotate(q[:, 3:7], v[:, 3:6]) - quat_rotate(qpos[:, 3:7], qvel[:, 3:6])).abs().amax(0)
