@@ -23,6 +23,7 @@ from phygile.gmt import (
     ref_to_sim_state,
 )
 from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, policy_terms
+from phygile.gmt.mdp.rewards import joint_limit_excess
 from phygile.robot.kinematics import forward_kinematics
 from phygile.sim.state import SimState
 
@@ -309,6 +310,24 @@ def test_action_rate_joint_limit_and_contacts(robot, lib, cfg, idx) -> None:
     tol = replace(cfg.rewards, joint_limit_tolerance=0.02)
     _, t_tol = compute_rewards(s, ref, a, prev, idx, tol, dt=0.02)
     torch.testing.assert_close(t_tol["joint_limit"], torch.tensor([-20.0, 0.0, 0.0, 0.0]))
+    # mjlab's form: radians past the central 90 % of each range, summed; the 0.01 rad overshoot now costs too
+    soft = replace(cfg.rewards, joint_limit_form="soft")
+    mid = state.qpos.clone()
+    mid[:, 7 + torch.tensor([0, 3, 20])] = lim[[0, 3, 20]].mean(-1)  # these three joints inside their soft range
+    over = mid.clone()
+    over[0, 7 + 3], over[0, 7 + 20], over[1, 7 + 0] = qpos[0, 7 + 3], qpos[0, 7 + 20], qpos[1, 7 + 0]
+    _, t_soft = compute_rewards(replace(s, qpos=over), ref, a, prev, idx, soft, dt=0.02)
+    _, t_base = compute_rewards(replace(s, qpos=mid), ref, a, prev, idx, soft, dt=0.02)  # the other joints' excess
+    span = lim[:, 1] - lim[:, 0]
+    extra = torch.tensor([0.2 + 0.05 * float(span[3] + span[20]), 0.01 + 0.05 * float(span[0]), 0.0, 0.0])
+    torch.testing.assert_close(t_soft["joint_limit"] - t_base["joint_limit"], -10.0 * extra, atol=1e-5, rtol=0)
+
+
+def test_joint_limit_excess_by_hand() -> None:
+    lim = torch.tensor([[-1.0, 1.0], [0.0, 2.0]])
+    q = torch.tensor([[0.95, 0.0], [0.0, 1.0], [-2.0, 2.5]])
+    torch.testing.assert_close(joint_limit_excess(q, lim), torch.tensor([0.05 + 0.1, 0.0, 1.1 + 0.6]))
+    torch.testing.assert_close(joint_limit_excess(q, lim, factor=1.0), torch.tensor([0.0, 0.0, 1.0 + 0.5]))
 
 
 # -------------------------------------------------------------------------------- terminations

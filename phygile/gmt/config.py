@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -145,6 +145,8 @@ class RewardConfig:
     action_rate_w: float = -0.1
     joint_limit_w: float = -10.0
     joint_limit_tolerance: float = bounded(0.0, ge=0)  # rad beyond the hard limit before a joint counts (MuJoCo soft limits)
+    joint_limit_form: Literal["count", "soft"] = "count"  # paper: joints out of range; mjlab: rad past soft limits
+    joint_limit_soft_factor: float = bounded(0.9, gt=0, le=1)  # "soft": share of each range that is free (mjlab 0.9)
     undesired_contacts_w: float = -0.1
     contact_threshold: float = bounded(1.0, ge=0)  # N
     scale_by_dt: bool = False

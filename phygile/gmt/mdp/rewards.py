@@ -16,7 +16,9 @@ a count of joints outside their range (w −10), undesired contacts as a count o
 ankle-roll and wrist-yaw links with contact force > 1 N (w −0.1). The joint-limit count has a tolerance
 (``joint_limit_tolerance``, rad) for MuJoCo's soft limits: counted from the hard limit, a pure PD tracking of
 the reference (the zero action of the residual action space) earns −4.8 per step from it, more than the
-tracking terms' +3.7, so ending an episode early *paid* (docs/tracker.md).
+tracking terms' +3.7, so ending an episode early *paid* (docs/tracker.md). ``joint_limit_form: soft`` replaces
+the count by mjlab's ``joint_pos_limits``: the radians by which joints leave the central
+``joint_limit_soft_factor`` share of their range, summed (the tolerance is then unused).
 
 dt: with ``RewardConfig.scale_by_dt`` (mjlab's convention; on in ``params.yaml``) every term is multiplied by the
 control step the env passes in, which keeps returns in the range of PPO's absolute value-clip (docs/tracker.md).
@@ -99,6 +101,12 @@ def joint_limit_violations(joint_pos: Tensor, limits: Tensor, tolerance: float =
     return ((joint_pos < lo) | (joint_pos > hi)).sum(-1).to(joint_pos.dtype)
 
 
+def joint_limit_excess(joint_pos: Tensor, limits: Tensor, factor: float = 0.9) -> Tensor:
+    """Σ_j rad by which q_j leaves the soft range mid_j ± factor·(hi_j − lo_j)/2 per env (mjlab ``joint_pos_limits``)."""
+    mid, half = limits.mean(-1), 0.5 * factor * (limits[:, 1] - limits[:, 0])
+    return ((mid - half - joint_pos).clamp_min(0) + (joint_pos - mid - half).clamp_min(0)).sum(-1)
+
+
 def undesired_contacts(contact_force: Tensor, bodies: Tensor, threshold: float) -> Tensor:
     """Number of ``bodies`` with contact force above ``threshold`` per env (float)."""
     return (contact_force[:, bodies] > threshold).sum(-1).to(contact_force.dtype)
@@ -117,8 +125,10 @@ def compute_rewards(state: SimState, ref: RefState, actions: Tensor, prev_action
         "body_lin_vel": c.body_lin_vel_w * exp_kernel(body_lin_vel_error(state, ref, idx), c.body_lin_vel_sigma),
         "body_ang_vel": c.body_ang_vel_w * exp_kernel(body_ang_vel_error(state, ref, idx), c.body_ang_vel_sigma),
         "action_rate": c.action_rate_w * action_rate(actions, prev_actions),
-        "joint_limit": c.joint_limit_w * joint_limit_violations(state.joint_pos, idx.joint_limits,
-                                                                  c.joint_limit_tolerance),
+        "joint_limit": c.joint_limit_w * (
+            joint_limit_violations(state.joint_pos, idx.joint_limits, c.joint_limit_tolerance)
+            if c.joint_limit_form == "count" else
+            joint_limit_excess(state.joint_pos, idx.joint_limits, c.joint_limit_soft_factor)),
         "undesired_contacts": c.undesired_contacts_w
         * undesired_contacts(state.contact_force, idx.undesired_contact, c.contact_threshold),
     }
