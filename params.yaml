@@ -141,7 +141,6 @@ train_diffusion:          # the generator (paper appendix "Motion Generation Mod
   min_frames: 16
   mirror: true            # ASFO rarity-dependent mirroring (p_mir from the tags stage)
   side_canonical: true    # right-only captions trained as their left mirror; prompts mirrored back (docs/generator.md)
-  canonical_neutral: true # and each window of a side-neutral caption in its left-dominant form (docs/generator.md)
   ckpt_every: 200
   log_every: 20
   val_every: 100

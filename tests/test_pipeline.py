@@ -18,7 +18,6 @@ from phygile.core.params import load_params
 from phygile.data.motion import read_motions
 from phygile.features.dataset import load_clips, load_split
 from phygile.features.inverse import features_to_motion
-from phygile.features.mirror import mirror_features
 from phygile.features.stats import FeatureStats
 
 REAL = Path(__file__).resolve().parent.parent / "data" / "raw" / "g1-moves" / "motions"
@@ -567,34 +566,3 @@ def test_generator_data_mixes_in_executed_clips(run_dir):
         MotionTextData(*args, extra=[extra[0], (x[:40, :10], "bad")], extra_share=0.4)
     with pytest.raises(ValueError, match="extra_share"):
         MotionTextData(*args, extra=extra, extra_share=0.0)
-
-
-@pytest.mark.parametrize("canonical_neutral", [False, True])
-def test_side_neutral_windows_are_drawn_left_dominant(run_dir, canonical_neutral):
-    """With ``canonical_neutral`` every drawn window of a side-neutral caption has its left limbs travelling at
-    least as far as its right ones (a clip and its exact mirror, both captioned without a side, give the same
-    windows); without it the mirrored clip's windows stay right-dominant. Side-named captions keep their flip."""
-    from phygile.core.text_encoder import cached_encoder
-    from phygile.gen.data import MotionTextData
-    from phygile.gen.sides import limb_dominance
-
-    d = run_dir
-    stats = FeatureStats.load(d / "stats.json")
-    x, _ = load_split(d / "features", "train")
-    clip = x[:60]
-    if limb_dominance(clip) < 0:
-        clip = mirror_features(clip)
-    extra = [(clip, "a person walks forward"), (mirror_features(clip), "a person walks forward"),
-             (clip, "a person raises the right knee")]
-    data = MotionTextData(d / "features", "train", d / "motions.parquet", stats, cached_encoder(None),
-                          d / "asfo.parquet", d / "difficulty.parquet", 16, True, True, canonical_neutral,
-                          extra=extra, extra_share=0.9)
-    n = len(data) - 3
-    b = data.sample_batch(np.random.default_rng(0), 400, 60)
-    picks, x0 = b["clip"].numpy(), stats.denormalize(b["x0"].numpy())
-    dom = np.array([limb_dominance(w) for w in x0])
-    walk_orig, walk_mirror, knee = (dom[picks == n + k] for k in range(3))
-    assert min(len(walk_orig), len(walk_mirror), len(knee)) > 50
-    assert np.allclose(walk_orig, limb_dominance(clip)) and np.allclose(knee, -limb_dominance(clip))
-    assert np.allclose(walk_mirror, limb_dominance(clip) if canonical_neutral else -limb_dominance(clip))
-    assert data.neutral.sum() >= 1 and not data.neutral[data.text.index["a person raises the left knee"]]

@@ -12,9 +12,8 @@ from phygile.features.stats import FeatureStats
 from phygile.gen import GenConfig, Generator
 from phygile.gen.data import caption_pools
 from phygile.gen.inference import TextToMotion
-from phygile.gen.sides import canonical, limb_dominance, named_sides, names_no_side, needs_mirror
+from phygile.gen.sides import canonical, named_sides, needs_mirror
 from phygile.gen.train import TrainConfig, save_generator
-from phygile.robot.g1 import RIC_POINTS
 
 
 @pytest.mark.parametrize(("text", "expected"), [
@@ -36,20 +35,6 @@ def test_named_sides_and_needs_mirror():
     assert named_sides("turn leftwards") == (True, False)
     assert named_sides("walks rightward") == (False, True)
     assert needs_mirror("lifts the right knee") and not needs_mirror("lifts the knee")
-    assert names_no_side("lifts the knee") and not names_no_side("turns clockwise")
-
-
-def test_limb_dominance_names_the_moving_side_and_flips_with_the_mirror():
-    t = np.linspace(0.0, 2.0, 40)
-    x = np.zeros((40, DIM), np.float32)
-    p_ric = x[:, SLICES["p_ric"]].reshape(40, -1, 3)
-    p_ric[:, RIC_POINTS.index("left_palm"), 2] = 0.3 * np.sin(3 * t)  # the left hand waves ...
-    p_ric[:, RIC_POINTS.index("right_ankle_roll_link"), 0] = 0.05 * t  # ... the right foot shifts a little
-    x[:, SLICES["p_ric"]] = p_ric.reshape(40, -1)
-    x[:, SLICES["root_height"]] = 0.8 + 0.1 * t[:, None]  # not a limb: ignored
-    d = limb_dominance(x)
-    assert d == pytest.approx(np.abs(np.diff(0.3 * np.sin(3 * t))).sum() - 0.1, rel=1e-4)
-    assert limb_dominance(mirror_features(x)) == pytest.approx(-d, abs=1e-9)
 
 
 def test_caption_pools_flip_flags():
@@ -115,28 +100,3 @@ def test_one_prefix_per_prompt(t2m):
     assert all(np.array_equal(a, b) for a, b in zip(shared, per, strict=True))
     with pytest.raises(ValueError, match="per prompt"):
         t2m.generate(texts, 10, steps=2, prefix=pre[:2])
-
-
-def test_side_neutral_prompts_are_mirrored_by_a_seeded_coin(t2m, tmp_path):
-    """A model trained with ``canonical_neutral``: each side-neutral prompt's output is the plain output or
-    exactly its mirror (a coin per prompt drawn from the seed, both faces seen); side-named prompts and
-    ``side_canonical=False`` are unaffected; the switch comes from the model's own training config."""
-    texts = ["a person jumps"] * 12 + ["a person kicks with the right leg"]
-    plain = t2m.generate(texts, 10, steps=3, seed=4)
-    plain_off = t2m.generate(texts, 10, steps=3, seed=4, side_canonical=False)
-    t2m.canonical_neutral = True
-    try:
-        coin = t2m.generate(texts, 10, steps=3, seed=4)
-        off = t2m.generate(texts, 10, steps=3, seed=4, side_canonical=False)
-        assert all(np.array_equal(a, b) for a, b in zip(coin, t2m.generate(texts, 10, steps=3, seed=4), strict=True))
-    finally:
-        t2m.canonical_neutral = False
-    same = [np.allclose(a, b, atol=1e-6) for a, b in zip(coin[:12], plain[:12], strict=True)]
-    mirrored = [np.allclose(a, mirror_features(b), atol=1e-5) for a, b in zip(coin[:12], plain[:12], strict=True)]
-    assert all(s != m for s, m in zip(same, mirrored, strict=True)) and 0 < sum(mirrored) < 12
-    assert np.allclose(coin[12], plain[12], atol=1e-6)
-    assert all(np.array_equal(a, b) for a, b in zip(off, plain_off, strict=True))
-    model, stats = t2m.model, t2m.stats
-    stats.save(tmp_path / "stats.json")
-    save_generator(tmp_path, model, model.cfg, TrainConfig(canonical_neutral=True), tmp_path / "stats.json", 30.0)
-    assert TextToMotion(tmp_path).canonical_neutral

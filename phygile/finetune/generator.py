@@ -222,7 +222,7 @@ def finetune_generator(cfg: FinetuneGenConfig, perform_cfg: PerformConfig, featu
                 continue
             data = MotionTextData(Path(features_dir), "train", Path(motions), stats, gen.encoder,
                                   None if asfo is None else Path(asfo), Path(difficulty),
-                                  tcfg.min_frames, tcfg.mirror, tcfg.side_canonical, tcfg.canonical_neutral,
+                                  tcfg.min_frames, tcfg.mirror, tcfg.side_canonical,
                                   extra=list(zip(kept.features, kept.texts, strict=True)),
                                   extra_share=cfg.executed_share)
             model.train()

@@ -7,9 +7,7 @@ frames is cropped; with probability p_mir the whole sample is mirrored (features
 Features are mirrored *before* block-wise normalization (the stats are not mirror-symmetric).
 Levels excluded by the ``label`` stage (11–12 by default) are left out. With ``side_canonical`` the drawn
 caption is then put in its canonical side form (:mod:`phygile.gen.sides`: a right-only caption and its
-motion are both mirrored to the left); with ``canonical_neutral`` as well, the window of a caption naming no
-side is mirrored whenever its right limbs travel farther than its left ones (:func:`phygile.gen.sides.limb_dominance`),
-whatever the ASFO draw was. Caption token embeddings of the frozen encoder are computed once
+motion are both mirrored to the left). Caption token embeddings of the frozen encoder are computed once
 for every distinct (mirrored, canonical) caption.
 
 ``extra`` clips (raw 262-D features with one caption each, e.g. the executed motions of generator fine-tuning,
@@ -33,7 +31,7 @@ from phygile.data.motion import read_captions_only
 from phygile.features.dataset import load_split
 from phygile.features.mirror import mirror_features
 from phygile.features.stats import FeatureStats
-from phygile.gen.sides import canonical, limb_dominance, names_no_side
+from phygile.gen.sides import canonical
 
 
 @dataclass
@@ -105,7 +103,7 @@ class MotionTextData:
 
     def __init__(self, features_dir: Path, split: str, motions: Path, stats: FeatureStats, encoder: TextEncoder,
                  asfo: Path | None = None, difficulty: Path | None = None, min_frames: int = 16,
-                 mirror: bool = True, side_canonical: bool = False, canonical_neutral: bool = False,
+                 mirror: bool = True, side_canonical: bool = False,
                  extra: Sequence[tuple[np.ndarray, str]] = (), extra_share: float = 0.0) -> None:
         if not 0.0 <= extra_share < 1.0 or (extra_share > 0) != bool(extra):
             raise ValueError(f"extra_share {extra_share} with {len(extra)} extra clips: want 0 with none, "
@@ -142,8 +140,6 @@ class MotionTextData:
         if added:
             self.frames = np.concatenate([self.frames, *added])
         self.text = TextTable(encoder, list(texts))
-        #: per caption of the text table: its motion window is put in the left-dominant form
-        self.neutral = np.array([side_canonical and canonical_neutral and names_no_side(t) for t in texts], bool)
         ix = self.text.index
         self.clips = [ClipEntry(c, o, n, [(ix[t], f) for t, f in cs], [(ix[t], f) for t, f in mcs], w, p)
                       for c, o, n, cs, mcs, w, p in rows]
@@ -171,8 +167,6 @@ class MotionTextData:
             pool = c.mirrored_captions if mirrored else c.captions
             text_id, flip = pool[int(rng.integers(len(pool)))]
             mirrored ^= flip
-            if self.neutral[text_id]:
-                mirrored = limb_dominance(self.window(c, start, length, False)) < 0
             text_ids.append(text_id)
             xs.append(self.window(c, start, length, mirrored))
             lengths.append(length)

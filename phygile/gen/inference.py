@@ -4,8 +4,7 @@ Sampling uses DDIM with ``steps`` steps (or DDPM over all T when ``steps`` is No
 guidance with scale ``guidance`` and an optional negative prompt (paper appendix, eqs. for CFG). The
 features are denormalized with the model's own stats and turned into a root trajectory + 29 joint
 angles by :func:`phygile.features.inverse.features_to_motion`. A model trained with side canonicalization
-(:mod:`phygile.gen.sides`) gets right-only prompts mirrored to the left and its output mirrored back; one trained
-with ``canonical_neutral`` too has the output of each side-neutral prompt mirrored with probability ½ (seeded).
+(:mod:`phygile.gen.sides`) gets right-only prompts mirrored to the left and its output mirrored back.
 :meth:`TextToMotion.to_clip` makes the motion contact-consistent (:mod:`phygile.gen.contact`) unless asked
 for the raw inverse.
 """
@@ -24,7 +23,7 @@ from phygile.data.motion import Caption, MotionClip
 from phygile.features.inverse import features_to_motion
 from phygile.features.mirror import mirror_features
 from phygile.gen.contact import make_contact_consistent
-from phygile.gen.sides import canonical, names_no_side
+from phygile.gen.sides import canonical
 from phygile.gen.train import load_generator
 from phygile.robot.g1 import G1
 
@@ -37,7 +36,6 @@ class TextToMotion:
         self.encoder = cached_encoder(encoder if encoder is not None else self.meta["train"].get("encoder"))
         self.fps = float(self.meta["fps"])
         self.side_canonical = bool(self.meta["train"].get("side_canonical", False))
-        self.canonical_neutral = self.side_canonical and bool(self.meta["train"].get("canonical_neutral", False))
 
     def encode(self, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         emb, mask = self.encoder.tokens(list(texts))
@@ -53,16 +51,12 @@ class TextToMotion:
         shared by every prompt ((P, 262) / (262,)) or one per prompt ((N, P, 262) / (N, 262)).
 
         ``side_canonical`` (default: as the model was trained) mirrors right-only prompts, and with them the
-        negative prompt, prefix and target frame, then mirrors the generated features back; with a model
-        trained with ``canonical_neutral`` it does the same to side-neutral prompts with probability ½
-        (drawn from ``seed``), the prompt text unchanged.
+        negative prompt, prefix and target frame, then mirrors the generated features back.
         """
         use_canon = self.side_canonical if side_canonical is None else side_canonical
         canon = [canonical(t) if use_canon else (t, False) for t in texts]
-        coins = np.random.default_rng([seed, 1]).random(len(texts)) < 0.5
         texts = [t for t, _ in canon]
-        flips = [f or bool(use_canon and self.canonical_neutral and c and names_no_side(t))
-                 for (t, f), c in zip(canon, coins, strict=True)]
+        flips = [f for _, f in canon]
         lens = [int(lengths)] * len(texts) if isinstance(lengths, int) else [int(v) for v in lengths]
         limit = self.model.cfg.max_frames if self.model.cfg.pos_encoding == "learned" else None
         if limit is not None and max(lens) > limit:

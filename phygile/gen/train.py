@@ -58,7 +58,6 @@ class TrainConfig:
     min_frames: int = bounded(16, ge=2)
     mirror: bool = True  # ASFO rarity mirroring
     side_canonical: bool = True  # right-only captions trained as their left mirror (phygile.gen.sides)
-    canonical_neutral: bool = False  # and windows of side-neutral captions in their left-dominant form (needs the above)
     ckpt_every: int = bounded(500, ge=1)
     log_every: int = bounded(50, ge=1)
     val_every: int = bounded(500, ge=1)
@@ -129,7 +128,7 @@ def validation_batch(features: Path, motions: Path, stats: FeatureStats, encoder
     """A fixed batch of the val split (seeded draw; None without a usable val clip)."""
     try:
         val = MotionTextData(features, "val", motions, stats, encoder, None, difficulty, tcfg.min_frames,
-                             mirror=False, side_canonical=tcfg.side_canonical, canonical_neutral=tcfg.canonical_neutral)
+                             mirror=False, side_canonical=tcfg.side_canonical)
     except ValueError:
         return None
     return val.sample_batch(np.random.default_rng(12345), min(64, 4 * len(val)), tcfg.max_frames)
@@ -173,7 +172,7 @@ def train_generator(tcfg: TrainConfig, gcfg: GenConfig, paths: Paths, progress: 
     if encoder.dim != gcfg.enc_dim:
         raise ValueError(f"text encoder hidden size {encoder.dim} != train_diffusion.model.enc_dim {gcfg.enc_dim}")
     data = MotionTextData(paths.features, "train", paths.motions, stats, encoder, paths.asfo, paths.difficulty,
-                          tcfg.min_frames, tcfg.mirror, tcfg.side_canonical, tcfg.canonical_neutral)
+                          tcfg.min_frames, tcfg.mirror, tcfg.side_canonical)
     val_batch = validation_batch(paths.features, paths.motions, stats, encoder, paths.difficulty, tcfg)
     model = Generator(gcfg).to(device)
     if ranks.distributed:
