@@ -74,11 +74,18 @@ def quat_yaw(q: Tensor) -> Tensor:
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def axis_quat(angle: Tensor, axis: int) -> Tensor:
+    """Quaternion (wxyz) of a rotation by ``angle`` about the coordinate axis ``axis`` (0 = x, 1 = y, 2 = z)."""
+    h = 0.5 * angle
+    zero = torch.zeros_like(h)
+    xyz = [zero, zero, zero]
+    xyz[axis] = torch.sin(h)
+    return torch.stack([torch.cos(h), *xyz], dim=-1)
+
+
 def yaw_to_quat(yaw: Tensor) -> Tensor:
     """Quaternion of a rotation by ``yaw`` about world +Z."""
-    h = 0.5 * yaw
-    zero = torch.zeros_like(h)
-    return torch.stack([torch.cos(h), zero, zero, torch.sin(h)], dim=-1)
+    return axis_quat(yaw, 2)
 
 
 def yaw_quat(q: Tensor) -> Tensor:

@@ -3,7 +3,8 @@
 Per env, at startup: ground friction (static U[0.3, 1.6], dynamic U[0.3, 1.2]), restitution U[0, 0.5],
 a joint default-position offset U[±0.01] rad, and a torso CoM offset (x ±0.025, y ±0.05, z ±0.05 m).
 During training: pushes every U[1, 3] s (per-env timer) adding U[±0.5] m/s linear and U[±0.78] rad/s
-angular velocity to the root.
+angular velocity to the root; optionally (not in the paper; mjlab's tracking task) uniform noise on the reference
+state each episode starts from (:func:`perturb_reset_state`, ``reset_*``, off by default).
 
 ``mujoco.batch.Batch.expand`` gives model fields per-simulation values, so every env gets its *own*
 parameters (no grouping into model variants). Mapping onto MuJoCo:
@@ -38,6 +39,7 @@ import numpy as np
 import torch
 
 from phygile.core.params import from_params
+from phygile.core.rotations_torch import axis_quat, quat_mul, quat_normalize, quat_rotate, quat_rotate_inv
 from phygile.robot.g1 import NUM_DOF
 
 if TYPE_CHECKING:
@@ -197,8 +199,6 @@ def perturb_reset_state(cfg: DomainRandConfig, qpos: torch.Tensor, qvel: torch.T
     world-frame rotation q ← Δq ⊗ q), linear and angular velocity (world frame; MuJoCo's free joint holds the
     angular velocity in the body frame) and joint positions (clipped to ``joint_range`` (29, 2)).
     Draw order fixed (position, orientation, linear, angular, joints): deterministic by ``gen``."""
-    from phygile.core.rotations_torch import quat_mul, quat_normalize, quat_rotate, quat_rotate_inv
-
     n = qpos.shape[0]
 
     def box(half: Any, shape: tuple[int, ...]) -> torch.Tensor:
@@ -208,11 +208,7 @@ def perturb_reset_state(cfg: DomainRandConfig, qpos: torch.Tensor, qvel: torch.T
     q, v = qpos.clone(), qvel.clone()
     q[:, :3] += box(cfg.reset_pos, (n, 3))
     rpy = box(cfg.reset_rpy, (n, 3))
-    half = 0.5 * rpy
-    zero = torch.zeros_like(half[:, 0])
-    qx = torch.stack([half[:, 0].cos(), half[:, 0].sin(), zero, zero], -1)
-    qy = torch.stack([half[:, 1].cos(), zero, half[:, 1].sin(), zero], -1)
-    qz = torch.stack([half[:, 2].cos(), zero, zero, half[:, 2].sin()], -1)
+    qx, qy, qz = (axis_quat(rpy[:, k], k) for k in range(3))
     old = qpos[:, 3:7]
     q[:, 3:7] = quat_normalize(quat_mul(quat_mul(quat_mul(qz, qy), qx), old))
     v[:, :3] += box(cfg.reset_lin_vel, (n, 3))
