@@ -382,6 +382,9 @@ stages:
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
+      - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
       - phygile/sim
@@ -444,6 +447,9 @@ stages:
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
+      - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
       - phygile/sim
@@ -515,6 +521,7 @@ stages:
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
       - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
@@ -597,6 +604,7 @@ stages:
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
       - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
@@ -682,6 +690,7 @@ stages:
       - phygile/gmt/policy.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
       - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
@@ -736,6 +745,9 @@ stages:
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
       - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
+      - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
       - phygile/sim/__init__.py
@@ -779,6 +791,9 @@ stages:
       - phygile/gmt/mcap_log.py
       - phygile/gmt/motion_lib.py
       - phygile/robot
+      - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
+      - phygile/robot/floor.py
       - phygile/sim/__init__.py
       - phygile/sim/mujoco_backend.py
       - phygile/sim/state.py

@@ -162,7 +162,8 @@ def test_execution_in_mujoco_from_a_given_state(robot, tmp_path):
 
     tr = object.__new__(Tracker)
     tr.robot, tr.gmt_cfg, tr.nthread, tr.torch_threads, tr.path = robot, GMTConfig(), 1, 1, tmp_path / "p.pt"
-    tr.actor, tr.meta, tr.action_scale, tr.action_origin = Zero(), {}, 0.25, "reference"
+    tr.actor, tr.meta = Zero(), {}
+    tr.action_kwargs = {"action_scale": 0.25, "action_origin": "reference", "feedforward": "none"}
     stand = tr.standing(0.4)
     (run,) = tr.execute([stand])
     assert run.success and run.steps == 20 and run.qpos.shape == (21, 36) and run.body_pos.shape[0] == 21

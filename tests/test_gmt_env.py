@@ -344,3 +344,23 @@ def test_action_scale(robot):
     assert s.shape == (29,) and s[knee] == pytest.approx(0.25 * 139.0 / kp[knee], rel=1e-5)
     with pytest.raises(ValueError, match="effort"):
         resolve_action_scale("big", robot)
+
+
+def test_feedforward_policy_file_and_its_baselines(robot, train_files, cfg, tmp_path):
+    """A policy trained with the dynamics feedforward records it; its evaluation runs the zero action both with
+    the feedforward (its env) and as plain PD, and the feedforward alone holds the stand clip plain PD drops."""
+    from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
+
+    motions, difficulty, features = train_files
+    tc = replace(TINY, iterations=1, feedforward="dynamics", action_origin="reference")
+    train_gmt(tc, cfg, DomainRandConfig(), robot, motions, difficulty, tmp_path / "run", features_dir=features)
+    _, meta = load_policy(tmp_path / "run" / "policy.pt")
+    assert (meta["feedforward"], meta["action_origin"]) == ("dynamics", "reference")
+    ec = TrackingEvalConfig(split="train", mcap_clips=0, max_envs=2, nthread=1)
+    clips, levels = load_eval_clips(ec, motions, difficulty, features)
+    _, per_clip, table = evaluate_policy_file(ec, cfg, DomainRandConfig(), robot, tmp_path / "run" / "policy.pt",
+                                              clips, levels)
+    assert set(per_clip) == {"clips", "trained", "zero_action", "zero_action_pd"}
+    assert "| Zero action (plain PD) | all |" in table and "| Zero action (PD + dynamics feedforward) | all |" in table
+    ff, plain = per_clip["zero_action"]["stand_0"], per_clip["zero_action_pd"]["stand_0"]
+    assert ff["success"] and not plain["success"], (ff, plain)

@@ -23,7 +23,7 @@ from phygile.data.motion import MotionClip
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary, SequentialSampler, standing_clip
-from phygile.gmt.policy import load_policy
+from phygile.gmt.policy import env_action_kwargs, load_policy
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
 
@@ -102,8 +102,7 @@ class Tracker:
         self.robot, self.gmt_cfg, self.nthread = robot, gmt_cfg, int(nthread)
         self.path = path
         self.actor, self.meta = load_policy(path)
-        self.action_scale = self.meta["action_scale"]
-        self.action_origin = self.meta.get("action_origin", "default")
+        self.action_kwargs = env_action_kwargs(self.meta)  # action scale, origin, feedforward
         self.torch_threads = max(1, int(torch_threads))
 
     def standing(self, seconds: float) -> MotionClip:
@@ -131,8 +130,7 @@ class Tracker:
         cfg = replace(self.gmt_cfg, obs=replace(self.gmt_cfg.obs, noise=False), terminations=term)
         n = len(clips)
         env = TrackingEnv(self.robot, lib, cfg, n, DomainRandConfig(enabled=False), seed=seed, nthread=self.nthread,
-                          sampler=SequentialSampler(lib), action_scale=self.action_scale,
-                          action_origin=self.action_origin, auto_reset=False)
+                          sampler=SequentialSampler(lib), auto_reset=False, **self.action_kwargs)
         obs = env.get_observations()
         given = [i for i, s in enumerate(starts or []) if s is not None]
         if given:

@@ -50,6 +50,7 @@ from phygile.gmt.train import (
     GMTTrainConfig,
     MetricsWriter,
     ResumableRunner,
+    action_meta,
     actor_route_width,
     latest_checkpoint,
     resolve_action_scale,
@@ -136,7 +137,7 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
         sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration, groups=groups, shares=shares)
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
                            action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin,
-                           route_width=actor_route_width(train_cfg),  # a MoE actor's routing replay (no levels)
+                           feedforward=train_cfg.feedforward, route_width=actor_route_width(train_cfg),  # a MoE actor's routing replay (no levels)
                            device=train_cfg.device, backend=train_cfg.backend)
 
     torch.manual_seed(cfg.seed)  # PPO's action sampling and minibatch order (a resumed run restores the state)
@@ -209,7 +210,7 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
     policy = out / "policy.pt"
     save_policy(policy, runner.alg.get_policy(), train_cfg, runner.env.get_observations(),
                 cfg.rounds * cfg.iterations, action_scale,
-                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": train_cfg.action_origin,
+                extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), **action_meta(train_cfg),
                        "finetuned_from": str(init_path)})
     return {"rounds": history, "init_checkpoint": init_path.name, "captions": len(captions),
             "prompts_per_round": cfg.prompts, "iterations_per_round": cfg.iterations,
@@ -220,7 +221,7 @@ def _policy_file(folder: Path, runner: ResumableRunner, action_scale: Any, train
     """The runner's current actor as a policy file the rollout :class:`Tracker` loads (scratch, not an output)."""
     path = folder / "rollout_policy.pt"
     save_policy(path, runner.alg.get_policy(), train_cfg, runner.env.get_observations(), 0, action_scale,
-                extra={"action_origin": train_cfg.action_origin})
+                extra=action_meta(train_cfg))
     return path
 
 

@@ -8,7 +8,12 @@ physics dt 0.005 s × decimation 4):
    default, or a per-joint (29,) tensor such as mjlab's ``0.25 · effort_limit / stiffness``). The action
    origin ``q_origin`` is the default pose (``action_origin="default"``, the paper's ``q_default + s·a``)
    or the reference joint positions of the frame the step is scored on (``"reference"``: a residual
-   around the reference, so the zero action is PD tracking of the motion);
+   around the reference, so the zero action is PD tracking of the motion). ``feedforward`` adds the
+   reference's own velocity and torque to the PD law, ``τ = kp (q* − q) + kd (q̇_ref − q̇) + τ_ref``, folded
+   into the position target as ``q* += (kd q̇_ref + τ_ref) / kp`` (exact for MuJoCo's position actuators up to
+   their control range): ``"velocity"`` the damping term only, ``"dynamics"`` also ``τ_ref``, the reference's
+   inverse-dynamics torques with the ground's wrench shared over its stance feet
+   (:mod:`phygile.robot.dynamics`); ``"none"`` (the paper's plain PD) neither;
 2. due pushes (DR), one simulator step (``MujocoBatchSim`` on the CPU, ``MujocoWarpSim`` on a GPU: ``backend``);
 3. reference time advances by one control step per env (frame = start frame + steps · dt · fps);
 4. rewards (paper, GMT appendix reward table), terminations and time-outs. Time-outs are the 10 s episode
@@ -47,6 +52,8 @@ from phygile.sim.state import SimState
 Tensor = torch.Tensor
 #: where an action of zero puts the PD targets (see the module docstring, step 1)
 ACTION_ORIGINS = ("default", "reference")
+#: what the PD law adds from the reference (see the module docstring, step 1)
+FEEDFORWARD = ("none", "velocity", "dynamics")
 
 
 def routing_log(route: Tensor) -> dict[str, Tensor]:
@@ -73,10 +80,13 @@ class TrackingEnv(VecEnv):
                  domain_rand: DomainRandConfig, seed: int = 0, device: str | torch.device = "cpu",
                  sampler: MotionSampler | None = None, action_scale: float | Tensor = 0.25,
                  nthread: int = 0, action_origin: str = "default", auto_reset: bool = True,
-                 clip_levels: Tensor | None = None, route_width: int = 0, backend: str = "mujoco_batch") -> None:
+                 clip_levels: Tensor | None = None, route_width: int = 0, backend: str = "mujoco_batch",
+                 feedforward: str = "none") -> None:
         if action_origin not in ACTION_ORIGINS:
             raise ValueError(f"action_origin: one of {ACTION_ORIGINS}, got {action_origin!r}")
-        self.action_origin = action_origin
+        if feedforward not in FEEDFORWARD:
+            raise ValueError(f"feedforward: one of {FEEDFORWARD}, got {feedforward!r}")
+        self.action_origin, self.feedforward = action_origin, feedforward
         self.auto_reset = bool(auto_reset)
         self.robot, self.motion_lib, self.cfg = robot, motion_lib, cfg
         self.num_envs = int(num_envs)
@@ -96,6 +106,9 @@ class TrackingEnv(VecEnv):
         self.joint_offset = self.domain_rand.joint_offset
         self.action_scale = torch.as_tensor(action_scale, dtype=torch.float32, device=self.device)
         self.default_targets = self.idx.default_dof + self.joint_offset  # (E, 29)
+        kp, kd = (torch.as_tensor(g, dtype=torch.float32, device=self.device) for g in robot.actuator_gains)
+        self._kp, self._kd = kp, kd
+        self._ref_torques = motion_lib.joint_torques() if feedforward == "dynamics" else None
         self._offsets = cfg.obs.command_offsets
         self.route_width = int(route_width)
         n_clips = int(motion_lib.lengths.shape[0])
@@ -195,13 +208,19 @@ class TrackingEnv(VecEnv):
         return self._obs
 
     def targets(self, actions: Tensor) -> Tensor:
-        """(E, 29) PD joint position targets of ``actions`` (around the action origin)."""
+        """(E, 29) PD joint position targets of ``actions`` (around the action origin, plus the feedforward)."""
+        steps = (self.episode_length_buf + 1).to(torch.float64) * self._frames_per_step
+        nxt = self.start_frame + torch.round(steps).long()  # the frame this step is scored on
         if self.action_origin == "reference":
-            steps = (self.episode_length_buf + 1).to(torch.float64) * self._frames_per_step
-            nxt = self.start_frame + torch.round(steps).long()  # the frame this step is scored on
-            origin = self.motion_lib.joint_pos(self.clip, nxt) + self.joint_offset
-            return origin + self.action_scale * actions
-        return self.default_targets + self.action_scale * actions
+            q = self.motion_lib.joint_pos(self.clip, nxt) + self.joint_offset + self.action_scale * actions
+        else:
+            q = self.default_targets + self.action_scale * actions
+        if self.feedforward == "none":
+            return q
+        ff = self._kd * self.motion_lib.joint_vel(self.clip, nxt)
+        if self._ref_torques is not None:
+            ff = ff + self._ref_torques[self.motion_lib.rows(self.clip, nxt)]
+        return q + ff / self._kp
 
     def step(self, actions: Tensor) -> tuple[TensorDict, Tensor, Tensor, dict[str, Any]]:
         actions = actions.to(self.device, torch.float32)

@@ -41,6 +41,7 @@ from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mcap_log import RolloutWriter
 from phygile.gmt.mdp import TRACKING_ERRORS
 from phygile.gmt.motion_lib import MotionLibrary, SequentialSampler
+from phygile.gmt.policy import env_action_kwargs
 from phygile.gmt.train import select_clip_ids
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim.randomization import DomainRandConfig
@@ -192,17 +193,17 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
                       policies: dict[str, Policy], motions_path: str | Path, difficulty_path: str | Path,
                       features_dir: str | Path, rollout_dir: str | Path | None = None,
                       action_scale: float | list[float] | torch.Tensor = 0.25,
-                      action_origin: str = "default") -> dict[str, Any]:
+                      action_origin: str = "default", feedforward: str = "none") -> dict[str, Any]:
     """Tracking metrics of every policy on the split's clips (see the module docstring)."""
     clips, levels = load_eval_clips(cfg, motions_path, difficulty_path, features_dir)
     return track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir, action_scale,
-                       action_origin)
+                       action_origin, feedforward)
 
 
 def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
                 policies: dict[str, Policy], clips: list[MotionClip], levels: list[str],
                 rollout_dir: str | Path | None = None, action_scale: float | list[float] | torch.Tensor = 0.25,
-                action_origin: str = "default") -> dict[str, Any]:
+                action_origin: str = "default", feedforward: str = "none") -> dict[str, Any]:
     """Tracking metrics of every policy on ``clips`` (any source), aggregated overall and per ``levels`` row."""
     torch.set_num_threads(max(1, cfg.torch_threads))
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
@@ -219,7 +220,7 @@ def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandC
             order = list(range(start, min(start + cfg.max_envs, len(clips))))
             env = TrackingEnv(robot, lib, eval_gmt, len(order), dr, seed=cfg.seed + start, nthread=cfg.nthread,
                               sampler=SequentialSampler(lib, order), action_scale=action_scale,
-                              action_origin=action_origin)
+                              action_origin=action_origin, feedforward=feedforward)
             record = max(0, min(cfg.mcap_clips - start, len(order)))
             batch_rows, batch_recs = _run_batch(env, policy, record)
             rows += batch_rows
@@ -261,22 +262,30 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
 
 
 #: row labels of the tracking table
-POLICY_LABELS = {"trained": "GMT (PPO, MLP)", "zero_action": "Zero action"}
+POLICY_LABELS = {"trained": "GMT (PPO, MLP)", "zero_action": "Zero action", "zero_action_pd": "Zero action (plain PD)"}
 
 
 def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
                          policy_path: str | Path, clips: list[MotionClip], levels: list[str],
                          rollout_dir: str | Path | None = None) -> tuple[dict[str, Any], dict[str, Any], str]:
     """A ``policy.pt`` (:func:`~phygile.gmt.policy.load_policy`) against the zero-action baseline on ``clips``:
-    (metrics without the per-clip rows, per-clip rows with the clip list, markdown table)."""
+    (metrics without the per-clip rows, per-clip rows with the clip list, markdown table). The zero action runs
+    in the policy's env (its action origin and PD feedforward); a policy trained with a feedforward is also
+    compared with the zero action of plain PD (``zero_action_pd``): the feedforward alone and the policy on top."""
     from phygile.gmt.policy import load_policy
 
     actor, meta = load_policy(policy_path)
     policies: dict[str, Policy] = {"trained": actor, "zero_action": zero_action_policy}
-    result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir,
-                         action_scale=meta["action_scale"], action_origin=meta.get("action_origin", "default"))
-    per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
+    action = env_action_kwargs(meta)
+    result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir, **action)
     labels = {**POLICY_LABELS, "trained": policy_label(meta)}
+    if action["feedforward"] != "none":
+        plain = {**action, "feedforward": "none"}
+        result["zero_action_pd"] = track_clips(cfg, gmt_cfg, dr_cfg, robot, {"zero_action_pd": zero_action_policy},
+                                               clips, levels, rollout_dir=rollout_dir, **plain)["zero_action_pd"]
+        policies["zero_action_pd"] = zero_action_policy
+        labels["zero_action"] = f"Zero action (PD + {action['feedforward']} feedforward)"
+    per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
     table = f"# Motion tracking ({result['split']} split)\n\n" + markdown_table(result, labels)
     return result, per_clip, table
 

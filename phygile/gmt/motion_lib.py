@@ -27,6 +27,8 @@ from phygile.core import rotations as R
 from phygile.core.rotations_torch import quat_rotate_inv
 from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip
+from phygile.robot.contact import foot_lowest_points
+from phygile.robot.dynamics import reference_torques
 from phygile.robot.g1 import G1
 from phygile.robot.kinematics import forward_kinematics, lowest_point
 from phygile.sim.state import SimState
@@ -82,6 +84,7 @@ class MotionLibrary:
         self.fps = float(fps)
         self.dt = 1.0 / self.fps
         self.device = torch.device(device)
+        self.robot = robot
         self.body_names = robot.body_names
         self.clip_ids = [c.clip_id for c in clips]
         root = robot.root_body
@@ -105,6 +108,7 @@ class MotionLibrary:
         self._data = {k: torch.as_tensor(np.concatenate(v), dtype=dtype, device=self.device) for k, v in cols.items()}
         self.lengths = torch.tensor(lengths, dtype=torch.long, device=self.device)
         self.offsets = torch.cumsum(self.lengths, 0) - self.lengths
+        self._torques: torch.Tensor | None = None
 
     # -- sizes ----------------------------------------------------------------------------------
     @property
@@ -123,16 +127,37 @@ class MotionLibrary:
     # -- gather ---------------------------------------------------------------------------------
     def frames(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> RefState:
         """Reference at (clip, frame) pairs of any broadcastable shape; frames clamp to [0, length − 1]."""
-        clip_idx, frame = torch.broadcast_tensors(clip_idx.to(self.device).long(), frame.to(self.device).long())
-        f = torch.minimum(frame.clamp_min(0), self.lengths[clip_idx] - 1)
-        g = self.offsets[clip_idx] + f
+        g = self.rows(*torch.broadcast_tensors(clip_idx.to(self.device).long(), frame.to(self.device).long()))
         return RefState(**{k: v[g] for k, v in self._data.items()})
+
+    def rows(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+        """Flat row of (clip, frame) pairs in the concatenated tensors, frames clamped like :meth:`frames`."""
+        clip_idx, frame = clip_idx.to(self.device).long(), frame.to(self.device).long()
+        return self.offsets[clip_idx] + torch.minimum(frame.clamp_min(0), self.lengths[clip_idx] - 1)
 
     def joint_pos(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
         """(..., 29) reference joint positions only (the residual action origin), frames clamped like :meth:`frames`."""
-        clip_idx, frame = clip_idx.to(self.device).long(), frame.to(self.device).long()
-        f = torch.minimum(frame.clamp_min(0), self.lengths[clip_idx] - 1)
-        return self._data["joint_pos"][self.offsets[clip_idx] + f]
+        return self._data["joint_pos"][self.rows(clip_idx, frame)]
+
+    def joint_vel(self, clip_idx: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+        """(..., 29) reference joint velocities only (the PD feedforward), frames clamped like :meth:`frames`."""
+        return self._data["joint_vel"][self.rows(clip_idx, frame)]
+
+    def joint_torques(self) -> torch.Tensor:
+        """(num_frames, 29) inverse-dynamics joint torques of every frame (N·m; :func:`~phygile.robot.dynamics.
+        reference_torques`, accelerations by ``np.gradient`` of the velocities inside each clip); computed on the
+        first call (≈ 0.1 ms per frame), then cached. Row ``offsets[c] + f`` is clip c's frame f."""
+        if self._torques is None:
+            d = {k: v.double().cpu().numpy() for k, v in self._data.items()}
+            qpos = np.concatenate([d["root_pos"], d["root_quat"], d["joint_pos"]], axis=1)
+            root_ang_b = R.quat_rotate(R.quat_conj(d["root_quat"]), d["root_ang_vel"])  # MuJoCo: free joint's, local
+            qvel = np.concatenate([d["root_lin_vel"], root_ang_b, d["joint_vel"]], axis=1)
+            qacc = np.concatenate([_linear_velocity(qvel[o:o + n], self.dt) for o, n in
+                                   zip(self.offsets.tolist(), self.lengths.tolist(), strict=True)])
+            low = foot_lowest_points(self.robot, forward_kinematics(self.robot, qpos, with_geoms=True))
+            tau = reference_torques(self.robot, qpos, qvel, qacc, low)
+            self._torques = torch.as_tensor(tau, dtype=self._data["joint_pos"].dtype, device=self.device)
+        return self._torques
 
     def command_frames(self, clip_idx: torch.Tensor, frame: torch.Tensor, offsets: Sequence[int]) -> RefState:
         """(E, K, ...) reference at ``frame + offsets`` (e.g. :attr:`ObsConfig.command_offsets`)."""

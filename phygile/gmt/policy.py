@@ -46,6 +46,13 @@ def write_policy(path: str | Path, actor: torch.nn.Module, actor_cfg: dict[str, 
     save_checkpoint(path, state)
 
 
+def env_action_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
+    """The :class:`~phygile.gmt.env.TrackingEnv` arguments that turn a policy file's actions into PD targets
+    (action scale, origin, feedforward; a file without a key was written before it existed: the old default)."""
+    return {"action_scale": meta["action_scale"], "action_origin": meta.get("action_origin", "default"),
+            "feedforward": meta.get("feedforward", "none")}
+
+
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
     """(actor in eval mode, the file's metadata) from :func:`write_policy`'s file.
 

@@ -63,7 +63,7 @@ from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.adaptive import AdaptiveSampler, AdaptiveSamplingConfig
 from phygile.gmt.config import GMTConfig, route_width
 from phygile.gmt.curriculum import CurriculumConfig, LevelCurriculum, PostTrainingConfig
-from phygile.gmt.env import ACTION_ORIGINS, TrackingEnv
+from phygile.gmt.env import ACTION_ORIGINS, FEEDFORWARD, TrackingEnv
 from phygile.gmt.expansion import RoutingMonitor, cold_start
 from phygile.gmt.moe import MoEConfig, MoEModel, scale_expert_steps
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
@@ -134,6 +134,9 @@ class GMTTrainConfig:
     # env / evaluation
     action_scale: float | str = 0.25  # rad per unit action, or "effort": 0.25 · effort / kp per joint (mjlab)
     action_origin: str = bounded("default", choices=ACTION_ORIGINS)  # q_default + s·a, or q_ref + s·a
+    # what the PD law adds from the reference: none (the paper), its velocity, or its velocity and its
+    # inverse-dynamics torque (phygile.gmt.env, phygile.robot.dynamics)
+    feedforward: str = bounded("none", choices=FEEDFORWARD)
     # looser failure terminations early in training (issue #9 lever): every termination threshold × a factor that
     # falls linearly from ``termination_scale_start`` at iteration 0 to 1 at ``termination_curriculum_iterations``
     termination_scale_start: float = bounded(1.0, ge=1.0)
@@ -671,6 +674,12 @@ def apply_curriculum(curriculum: LevelCurriculum, iteration: int, sampler: Unifo
 
 
 # -- policy file -------------------------------------------------------------------------------------------------
+def action_meta(cfg: GMTTrainConfig) -> dict[str, str]:
+    """How the policy's actions become PD targets, as its ``policy.pt`` records them (the env settings an
+    evaluation or execution must rebuild: :func:`phygile.gmt.policy.env_action_kwargs`)."""
+    return {"action_origin": cfg.action_origin, "feedforward": cfg.feedforward}
+
+
 def resolve_action_scale(value: float | str, robot: G1) -> float | torch.Tensor:
     """A constant (rad per unit action) or, for ``"effort"``, mjlab's per-joint 0.25 · effort limit / stiffness
     (≈ 0.55 rad at the hips, 0.35 at the knees, 0.44 at the ankles and shoulders of the G1)."""
@@ -877,7 +886,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
                    if adaptive else UniformSampler(lib, by_duration, groups=groups, shares=shares))
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
                            action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin,
-                           clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0,
+                           feedforward=cfg.feedforward, clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0,
                            backend=cfg.backend)
 
     torch.manual_seed(cfg.seed + ranks.rank)
@@ -984,7 +993,7 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
     trained = evaluate_policy(make_env(eval_envs, eval_seed, 0.0), _policy_fn(actor, cfg.device), cfg.eval_steps)
     if ranks.is_main:
         save_policy(out / "policy.pt", actor, cfg, env.get_observations(), start + todo - 1, action_scale,
-                    extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), "action_origin": cfg.action_origin})
+                    extra={"clip_ids": ids, "gmt": asdict(gmt_cfg), **action_meta(cfg)})
     history = MetricsWriter.history
     steps_run = todo * cfg.num_envs * cfg.num_steps_per_env
     metrics: dict[str, Any] = {

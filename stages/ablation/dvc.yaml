@@ -48,6 +48,9 @@ stages:
         - phygile/gmt/policy.py
         - phygile/gmt/train.py
         - phygile/robot/__init__.py
+        - phygile/robot/contact.py
+        - phygile/robot/dynamics.py
+        - phygile/robot/floor.py
         - phygile/robot/g1.py
         - phygile/robot/kinematics.py
         - phygile/sim
@@ -104,6 +107,9 @@ stages:
         - phygile/gmt/policy.py
         - phygile/gmt/train.py
         - phygile/robot/__init__.py
+        - phygile/robot/contact.py
+        - phygile/robot/dynamics.py
+        - phygile/robot/floor.py
         - phygile/robot/g1.py
         - phygile/robot/kinematics.py
         - phygile/sim
@@ -169,6 +175,9 @@ stages:
       - phygile/gmt/policy.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
+      - phygile/robot/contact.py
+      - phygile/robot/dynamics.py
+      - phygile/robot/floor.py
       - phygile/robot/g1.py
       - phygile/robot/kinematics.py
       - phygile/sim
