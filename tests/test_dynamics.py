@@ -18,6 +18,7 @@ from phygile.gmt.policy import env_action_kwargs
 from phygile.gmt.train import GMTTrainConfig, action_meta
 from phygile.robot.contact import foot_lowest_points
 from phygile.robot.dynamics import foot_wrenches, reference_torques
+from phygile.robot.floor import FOOT_BODIES, SOLE_POINT
 from phygile.robot.kinematics import forward_kinematics
 from phygile.sim.randomization import DomainRandConfig
 
@@ -59,9 +60,9 @@ def test_standing_torques_carry_the_weight(robot):
     d.qpos[:] = qpos[0]
     mujoco.mj_forward(m, d)
     jac = []
-    for name in ("left_ankle_roll_link", "right_ankle_roll_link"):
+    for name in FOOT_BODIES:
         b = robot.body_id(name)
-        point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ np.array([0.035, 0.0, -0.035])
+        point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ SOLE_POINT
         jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mujoco.mj_jac(m, d, jp, jr, point, b)
         jac.append(np.vstack([jp, jr]))
