@@ -131,14 +131,15 @@ def finetune_gmt(cfg: FinetuneGMTConfig, train_cfg: GMTTrainConfig, gmt_cfg: GMT
 
     def library(generated: list[MotionClip]) -> tuple[MotionLibrary, list[int]]:
         clips = [*train_clips, *generated, stand]
-        return MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=train_cfg.device), [0] * len(train_clips) + [1] * len(generated) + [2]
+        groups = [0] * len(train_clips) + [1] * len(generated) + [2]
+        return MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps, device=train_cfg.device), groups
 
     def make_env(lib: MotionLibrary, groups: list[int], seed: int) -> TrackingEnv:
         sampler = UniformSampler(lib, gmt_cfg.motion.weight_by_duration, groups=groups, shares=shares)
         return TrackingEnv(robot, lib, gmt_cfg, train_cfg.num_envs, dr_cfg, seed=seed, sampler=sampler,
                            action_scale=action_scale, nthread=train_cfg.nthread, action_origin=train_cfg.action_origin,
-                           feedforward=train_cfg.feedforward, route_width=actor_route_width(train_cfg),  # a MoE actor's routing replay (no levels)
-                           device=train_cfg.device, backend=train_cfg.backend)
+                           feedforward=train_cfg.feedforward, device=train_cfg.device, backend=train_cfg.backend,
+                           route_width=actor_route_width(train_cfg))  # a MoE actor's routing replay (no levels)
 
     torch.manual_seed(cfg.seed)  # PPO's action sampling and minibatch order (a resumed run restores the state)
     lib0, groups0 = library([])

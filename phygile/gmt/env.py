@@ -209,6 +209,8 @@ class TrackingEnv(VecEnv):
 
     def targets(self, actions: Tensor) -> Tensor:
         """(E, 29) PD joint position targets of ``actions`` (around the action origin, plus the feedforward)."""
+        if self.action_origin == "default" and self.feedforward == "none":
+            return self.default_targets + self.action_scale * actions
         steps = (self.episode_length_buf + 1).to(torch.float64) * self._frames_per_step
         nxt = self.start_frame + torch.round(steps).long()  # the frame this step is scored on
         if self.action_origin == "reference":

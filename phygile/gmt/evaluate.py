@@ -203,8 +203,11 @@ def evaluate_tracking(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Domai
 def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig, robot: G1,
                 policies: dict[str, Policy], clips: list[MotionClip], levels: list[str],
                 rollout_dir: str | Path | None = None, action_scale: float | list[float] | torch.Tensor = 0.25,
-                action_origin: str = "default", feedforward: str = "none") -> dict[str, Any]:
-    """Tracking metrics of every policy on ``clips`` (any source), aggregated overall and per ``levels`` row."""
+                action_origin: str = "default", feedforward: str = "none",
+                feedforward_of: dict[str, str] | None = None) -> dict[str, Any]:
+    """Tracking metrics of every policy on ``clips`` (any source), aggregated overall and per ``levels`` row;
+    ``feedforward_of`` names policies run with another PD feedforward than ``feedforward`` (one motion library
+    for all)."""
     torch.set_num_threads(max(1, cfg.torch_threads))
     lib = MotionLibrary(robot, clips, fps=gmt_cfg.motion.fps)
     no_time_out = replace(gmt_cfg.terminations, episode_length_s=float(lib.durations.max()) + 1.0)
@@ -220,7 +223,7 @@ def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandC
             order = list(range(start, min(start + cfg.max_envs, len(clips))))
             env = TrackingEnv(robot, lib, eval_gmt, len(order), dr, seed=cfg.seed + start, nthread=cfg.nthread,
                               sampler=SequentialSampler(lib, order), action_scale=action_scale,
-                              action_origin=action_origin, feedforward=feedforward)
+                              action_origin=action_origin, feedforward=(feedforward_of or {}).get(name, feedforward))
             record = max(0, min(cfg.mcap_clips - start, len(order)))
             batch_rows, batch_recs = _run_batch(env, policy, record)
             rows += batch_rows
@@ -277,14 +280,12 @@ def evaluate_policy_file(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: Do
     actor, meta = load_policy(policy_path)
     policies: dict[str, Policy] = {"trained": actor, "zero_action": zero_action_policy}
     action = env_action_kwargs(meta)
-    result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir, **action)
     labels = {**POLICY_LABELS, "trained": policy_label(meta)}
     if action["feedforward"] != "none":
-        plain = {**action, "feedforward": "none"}
-        result["zero_action_pd"] = track_clips(cfg, gmt_cfg, dr_cfg, robot, {"zero_action_pd": zero_action_policy},
-                                               clips, levels, rollout_dir=rollout_dir, **plain)["zero_action_pd"]
         policies["zero_action_pd"] = zero_action_policy
         labels["zero_action"] = f"Zero action (PD + {action['feedforward']} feedforward)"
+    result = track_clips(cfg, gmt_cfg, dr_cfg, robot, policies, clips, levels, rollout_dir=rollout_dir,
+                         feedforward_of={"zero_action_pd": "none"}, **action)
     per_clip = {"clips": result.pop("clips"), **{k: result[k].pop("per_clip") for k in policies}}
     table = f"# Motion tracking ({result['split']} split)\n\n" + markdown_table(result, labels)
     return result, per_clip, table

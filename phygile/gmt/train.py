@@ -886,8 +886,8 @@ def train_gmt(cfg: GMTTrainConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandConfig,
                    if adaptive else UniformSampler(lib, by_duration, groups=groups, shares=shares))
         return TrackingEnv(robot, lib, gmt_cfg, num_envs, dr_cfg, seed=seed, device=cfg.device, sampler=sampler,
                            action_scale=action_scale, nthread=cfg.nthread, action_origin=cfg.action_origin,
-                           feedforward=cfg.feedforward, clip_levels=torch.tensor(levels, dtype=torch.float32), route_width=route if training else 0,
-                           backend=cfg.backend)
+                           feedforward=cfg.feedforward, clip_levels=torch.tensor(levels, dtype=torch.float32),
+                           route_width=route if training else 0, backend=cfg.backend)
 
     torch.manual_seed(cfg.seed + ranks.rank)
     env = make_env(cfg.num_envs, cfg.seed + ranks.rank, cfg.stand_share, cfg.adaptive_sampling.enabled, training=True)

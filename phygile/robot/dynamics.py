@@ -27,7 +27,7 @@ foot down) still gets the torques of its joint rows; the tracker's policy correc
 from __future__ import annotations
 
 import copy
-from functools import lru_cache
+import weakref
 
 import mujoco
 import numpy as np
@@ -35,13 +35,17 @@ import numpy as np
 from phygile.robot.floor import FOOT_BODIES, SOLE_POINT
 from phygile.robot.g1 import G1, NUM_DOF
 
+_UNCONSTRAINED: weakref.WeakKeyDictionary[G1, mujoco.MjModel] = weakref.WeakKeyDictionary()
 
-@lru_cache(maxsize=4)
+
 def _unconstrained(robot: G1) -> mujoco.MjModel:
-    """A copy of the robot's model with every constraint (contacts, limits, friction loss) disabled."""
-    m = copy.deepcopy(robot.model)
-    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-    return m
+    """A copy of the robot's model with every constraint (contacts, limits, friction loss) disabled; made
+    once per robot and kept as long as the robot is (as :func:`phygile.robot.contact.surface_sets`)."""
+    if robot not in _UNCONSTRAINED:
+        m = copy.deepcopy(robot.model)
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+        _UNCONSTRAINED[robot] = m
+    return _UNCONSTRAINED[robot]
 
 
 def foot_wrenches(jac_base: np.ndarray, h_base: np.ndarray, moment_weight: float = 100.0) -> np.ndarray:
