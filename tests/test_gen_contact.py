@@ -14,7 +14,7 @@ from phygile.eval.checks import (
     side_score,
 )
 from phygile.features.layout import DIM, SLICES
-from phygile.gen.contact import make_contact_consistent, stance_from_features
+from phygile.gen.contact import airborne_frames, make_contact_consistent, stance_from_features
 from phygile.robot.contact import align_to_floor, foot_lowest_points, pin_stance_feet, remove_foot_sliding
 from phygile.robot.floor import floor_metrics, sole_points
 from phygile.robot.g1 import JOINT_NAMES
@@ -187,6 +187,41 @@ def test_default_keeps_the_root_path_and_replants_out_of_reach_feet(robot):
     held = (step < 1e-4).mean()
     assert held > 0.5  # feet planted most frames, re-planted in single steps when the leg cannot reach
     assert floor_metrics(robot, res.qpos, 30.0).skating_ratio < floor_metrics(robot, q, 30.0).skating_ratio / 2
+
+
+def _hop(robot, height: float, frames: slice, t=30):
+    """Standing, 3 cm into the floor, the root raised by ``height`` (a half sine) over ``frames``."""
+    q = _standing(robot, t)
+    n = frames.stop - frames.start
+    q[frames, 2] += height * np.sin(np.linspace(0, np.pi, n + 2)[1:-1])
+    q[:, 2] -= 0.03
+    return q
+
+
+def test_a_flight_flagged_in_contact_keeps_its_flight(robot):
+    """Generated contact channels stay on through short flights; both feet > 2 cm above the motion's own floor
+    is a flight whatever they say, so the alignment keeps it instead of pulling the feet down to the floor."""
+    q = _hop(robot, 0.08, slice(10, 16))
+    feats = _feats(np.ones((30, 2), bool))  # in contact throughout
+    air = airborne_frames(robot, q)
+    assert air[11:15].all() and not air[:10].any() and not air[17:].any()
+    res = make_contact_consistent(robot, q, feats)
+    assert not res.stance[air].any() and res.stance[~air].all()
+    feet = foot_lowest_points(robot, forward_kinematics(robot, res.qpos, with_geoms=True))
+    assert (feet[11:15] > 0.02).all()  # still airborne, at the hop's own height above the aligned floor
+    np.testing.assert_allclose(res.qpos[11:15, 2] - res.qpos[0, 2], q[11:15, 2] - q[0, 2], atol=1e-6)
+    assert np.abs(feet[:10]).max() < 1e-3 and np.abs(feet[17:]).max() < 1e-3
+    flat = make_contact_consistent(robot, q, feats, flight_height=None)  # the channels alone: flattened
+    flat_feet = foot_lowest_points(robot, forward_kinematics(robot, flat.qpos, with_geoms=True))
+    assert flat.stance.all() and flat_feet.min(axis=1).max() < 1e-3
+
+
+def test_a_one_frame_rattle_is_no_flight(robot):
+    q = _hop(robot, 0.05, slice(14, 15))  # one frame 5 cm up: a rattle of the root height
+    assert not airborne_frames(robot, q).any()
+    res = make_contact_consistent(robot, q, _feats(np.ones((30, 2), bool)))
+    feet = foot_lowest_points(robot, forward_kinematics(robot, res.qpos, with_geoms=True))
+    assert res.stance.all() and feet.min(axis=1).max() < 1e-3  # put back on the floor
 
 
 def test_make_contact_consistent_checks_lengths(robot):

@@ -6,7 +6,10 @@ generated motion can sink into the floor and its stance feet can slide. Both are
 motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Motion Representation"):
 
 * **stance** per side: either of the side's two contact channels > 0.5, cleaned of one-frame flicker
-  (a 3-frame majority filter);
+  (a 3-frame majority filter); except in **flight** frames (:func:`airborne_frames`), where both feet are
+  more than ``flight_height`` (2 cm) above the motion's own floor level: the generated channels stay on
+  through short flights (3 of the 4 flights of the jump action checks' samples were flagged in contact
+  throughout, measured 2026-12-24), and the floor alignment then pulled the jumping feet down to the floor;
 * **floor alignment**: in a frame with a stance foot, the root is shifted vertically so that the lowest
   collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
@@ -37,8 +40,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from phygile.features.layout import SLICES
-from phygile.robot.contact import plant_on_floor, remove_foot_sliding
+from phygile.robot.contact import foot_lowest_points, majority3, plant_on_floor, remove_foot_sliding
 from phygile.robot.g1 import G1
+from phygile.robot.kinematics import forward_kinematics
 
 
 @dataclass(frozen=True)
@@ -54,20 +58,31 @@ class ContactResult:
 def stance_from_features(feats: np.ndarray, threshold: float = 0.5) -> np.ndarray:
     """(T, 2) bool left/right stance from the four foot-contact channels, one-frame flicker removed."""
     c = np.asarray(feats)[:, SLICES["foot_contact"]] > threshold  # L pitch, L roll, R pitch, R roll
-    side = np.stack([c[:, 0] | c[:, 1], c[:, 2] | c[:, 3]], axis=1)
-    if len(side) < 3:
-        return side
-    padded = np.concatenate([side[:1], side, side[-1:]]).astype(int)
-    return (padded[:-2] + padded[1:-1] + padded[2:]) >= 2
+    return majority3(np.stack([c[:, 0] | c[:, 1], c[:, 2] | c[:, 3]], axis=1))
+
+
+def airborne_frames(robot: G1, qpos: np.ndarray, height: float = 0.02) -> np.ndarray:
+    """(T,) bool: frames in which the lowest collision point of each foot is more than ``height`` above the
+    motion's own floor level, the median over frames of the lower foot's lowest point (the raw motion's root
+    height is not yet aligned to z = 0, and sinks or floats by a few millimetres from frame to frame); a
+    one-frame blip (a rattle of the root height, not a flight) is removed as the channels' flicker is."""
+    q = np.asarray(qpos, np.float64)
+    if not len(q):
+        return np.zeros(0, bool)
+    feet = foot_lowest_points(robot, forward_kinematics(robot, q, with_geoms=True))  # (T, 2)
+    return majority3((feet > np.median(feet.min(axis=1)) + height).all(axis=1))
 
 
 def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: bool = True,
-                            root_from_feet: bool = False) -> ContactResult:
+                            root_from_feet: bool = False, flight_height: float | None = 0.02) -> ContactResult:
     """Optional root re-integration from the feet, floor alignment, stance feet pinned by leg IK (``ik``),
-    and a last pass that keeps every point above the floor (module docstring)."""
+    and a last pass that keeps every point above the floor (module docstring). Stance is the contact
+    channels' except in :func:`airborne_frames` (``flight_height``; None: the channels alone)."""
     stance = stance_from_features(feats)
     if len(stance) != len(qpos):
         raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
+    if flight_height is not None:
+        stance &= ~airborne_frames(robot, qpos, flight_height)[:, None]
     q, slid = remove_foot_sliding(robot, qpos, stance) if root_from_feet else (np.array(qpos, np.float64), 0.0)
     q, shift = plant_on_floor(robot, q, stance, pin=ik)
     return ContactResult(q, stance, shift, slid)

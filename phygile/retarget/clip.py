@@ -26,7 +26,7 @@ from phygile.core.params import bounded, from_params
 from phygile.data.motion import MotionClip
 from phygile.retarget.human import HumanMotion
 from phygile.retarget.solver import Retargeter
-from phygile.robot.contact import plant_on_floor
+from phygile.robot.contact import majority3, plant_on_floor
 from phygile.robot.floor import floor_metrics, skating_ratio
 from phygile.robot.g1 import G1
 
@@ -69,13 +69,6 @@ class Retargeted:
     solve_seconds: float = 0.0  # wall time of the IK (kept out of ``metrics``: reports stay byte-reproducible)
 
 
-def _majority3(mask: np.ndarray) -> np.ndarray:
-    if len(mask) < 3:
-        return mask
-    p = np.concatenate([mask[:1], mask, mask[-1:]]).astype(int)
-    return (p[:-2] + p[1:-1] + p[2:]) >= 2
-
-
 def foot_points(human: HumanMotion, feet: dict[str, tuple[str, ...]], scale: float = 1.0) -> np.ndarray:
     """(T, 2, 3) lowest foot joint per side (left, right), relative to that side's planted level."""
     out = []
@@ -95,7 +88,7 @@ def detect_stance(feet: np.ndarray, fps: float, height: float, speed: float) -> 
         v[1:] = step
         v[0] = step[0]
     st = (feet[..., 2] < height) & (v < speed)
-    return np.stack([_majority3(st[:, i]) for i in range(2)], axis=1)
+    return majority3(st)
 
 
 def self_collision_frames(robot: G1, qpos: np.ndarray, depth: float) -> np.ndarray:

@@ -94,6 +94,16 @@ def remove_foot_sliding(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tupl
     return qpos, float(np.linalg.norm(correction, axis=1).sum())
 
 
+def majority3(mask: np.ndarray) -> np.ndarray:
+    """A frame mask (T, ...) cleaned of one-frame flicker: each frame takes the majority of itself and its two
+    neighbours (the ends count twice); masks of under 3 frames are returned as they are."""
+    m = np.asarray(mask, bool)
+    if len(m) < 3:
+        return m
+    p = np.concatenate([m[:1], m, m[-1:]]).astype(int)
+    return (p[:-2] + p[1:-1] + p[2:]) >= 2
+
+
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) of every run of True in a 1-D mask, in order."""
     m = np.concatenate([[False], np.asarray(mask, bool), [False]])
