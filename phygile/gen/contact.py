@@ -8,8 +8,8 @@ motion's own foot-contact channels (262-D layout dims 256–259, paper "Robot Mo
 * **stance** per side: either of the side's two contact channels > 0.5, cleaned of one-frame flicker
   (a 3-frame majority filter); except in **flight** frames (:func:`airborne_frames`), where both feet are
   more than ``flight_height`` (2 cm) above the motion's own floor level: the generated channels stay on
-  through short flights (3 of the 4 flights of the jump action checks' samples were flagged in contact
-  throughout, measured 2026-12-24), and the floor alignment then pulled the jumping feet down to the floor;
+  through short flights, and the floor alignment then pulled the jumping feet down to the floor (3 of the 4
+  flights of the jump action checks' samples were lost that way, measured 2026-12-24, docs/generator.md);
 * **floor alignment**: in a frame with a stance foot, the root is shifted vertically so that the lowest
   collision point of the lowest stance foot is at z = 0; between stance frames (flight) the shift is
   interpolated linearly, so a jump keeps its own height profile; finally no point of the body may be below
