@@ -209,7 +209,7 @@ def test_window_starts() -> None:
 def test_evaluator_save_load_round_trip(tmp_path, rng: np.random.Generator) -> None:
     torch.manual_seed(0)
     model = Evaluator(EvaluatorConfig(**TINY))
-    model.set_stats(rng.standard_normal(REPR_DIM), rng.uniform(0.5, 2.0, REPR_DIM))
+    model.set_stats(rng.standard_normal(REPR_DIM), rng.uniform(0.5, 2.0, REPR_DIM), min_std=0.05)
     reps = [rng.standard_normal((n, REPR_DIM)).astype(np.float32) for n in (7, 30, 31, 95)]
     for r in reps:
         r[:, 3:7] = unit(r[:, 3:7])
@@ -261,7 +261,7 @@ def test_info_nce_decreases_on_tiny_task(rng: np.random.Generator) -> None:
     b = a.copy()
     b[:, 0] = t  # moves forward
     b[:, 7:] = np.sin(6 * t)[:, None]
-    model.set_stats(np.concatenate([a, b]).mean(0), np.concatenate([a, b]).std(0))
+    model.set_stats(np.concatenate([a, b]).mean(0), np.concatenate([a, b]).std(0), min_std=0.05)
     x, mask = pad_batch([a, b], 30)
     sent = torch.from_numpy(unit(rng.standard_normal((2, 384))).astype(np.float32))
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)

@@ -154,15 +154,20 @@ def test_a_foot_whose_contact_starts_above_the_floor_is_held_on_it(robot):
 
 
 def test_stance_offsets_fade_in_and_out():
-    from phygile.robot.contact import _fade, runs
+    from phygile.robot.contact import _fade
 
     stance = np.array([0, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0, 0, 0, 0], bool)
     off = np.where(stance, np.array([0, 0, 0, 0, 4, 4, 0, 0, 8, 8, 0, 0, 0, 0], float), 0.0)[:, None]
-    out = _fade(off, stance, runs(stance), blend=3)[:, 0]
+    out = _fade(off, stance, blend=3)[:, 0]
     assert np.allclose(out[:4], [0.0, 1.0, 2.0, 3.0])  # fades in before touch-down (weights 1/4, 2/4, 3/4)
     assert np.allclose(out[10:], [6.0, 4.0, 2.0, 0.0])  # and out after lift-off
     assert np.allclose(out[6:8], [3.0, 2.0])  # a gap within reach of both runs keeps the fade-out
     assert np.array_equal(out[stance], off[stance, 0])  # stance frames untouched
+    # a flickering touch-down (stance, swing, stance): the swing frames before it fade towards the nearest
+    # stance frame, not a later run's (a loop over runs let the later one overwrite: 8 · 1/4 at frame 1)
+    stance = np.array([0, 0, 1, 0, 1, 0], bool)
+    off = np.where(stance, np.array([0, 0, 4, 0, 8, 0], float), 0.0)[:, None]
+    assert np.allclose(_fade(off, stance, blend=3)[:, 0], [2.0, 3.0, 4.0, 3.0, 8.0, 6.0])
 
 
 def test_make_contact_consistent_output_is_clean(robot):

@@ -147,7 +147,7 @@ def test_numpy_and_torch_quaternions_agree(a: np.ndarray, b: np.ndarray, v: np.n
     close(gm.yaw_quat(ta), R.yaw_quat(R.quat_yaw(a)))
     close(gm.yaw_to_quat(torch.as_tensor(v[:, 0])), R.yaw_quat(v[:, 0]))
     for k in range(3):
-        close(gm.axis_quat(torch.as_tensor(v[:, k]), k), R.quat_from_axis_angle(np.eye(3)[k], v[:, k]))
+        close(gm.axis_quat(k, torch.as_tensor(v[:, k])), R.quat_from_axis_angle(np.eye(3)[k], v[:, k]))
     close(gm.quat_log(ta), R.quat_log(a))
     close(gm.quat_normalize(2.5 * ta), a)
     close(gm.quat_error_angle(ta, tb), np.linalg.norm(R.quat_log(R.quat_mul(R.quat_conj(a), b)), axis=-1))

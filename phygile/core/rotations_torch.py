@@ -74,8 +74,9 @@ def quat_yaw(q: Tensor) -> Tensor:
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def axis_quat(angle: Tensor, axis: int) -> Tensor:
-    """Quaternion (wxyz) of a rotation by ``angle`` about the coordinate axis ``axis`` (0 = x, 1 = y, 2 = z)."""
+def axis_quat(axis: int, angle: Tensor) -> Tensor:
+    """Quaternion (wxyz) of a rotation by ``angle`` about the coordinate axis ``axis`` (0 = x, 1 = y, 2 = z);
+    the argument order of :func:`phygile.core.rotations.quat_from_axis_angle`."""
     h = 0.5 * angle
     zero = torch.zeros_like(h)
     xyz = [zero, zero, zero]
@@ -85,7 +86,7 @@ def axis_quat(angle: Tensor, axis: int) -> Tensor:
 
 def yaw_to_quat(yaw: Tensor) -> Tensor:
     """Quaternion of a rotation by ``yaw`` about world +Z."""
-    return axis_quat(yaw, 2)
+    return axis_quat(2, yaw)
 
 
 def yaw_quat(q: Tensor) -> Tensor:

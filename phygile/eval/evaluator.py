@@ -186,8 +186,9 @@ class Evaluator(nn.Module):
 
     # -- normalization ---------------------------------------------------------------------------
 
-    def set_stats(self, mean: np.ndarray, std: np.ndarray, min_std: float = 0.05) -> None:
-        """Per-frame input normalization (36,) mean / std (std floored at ``min_std``)."""
+    def set_stats(self, mean: np.ndarray, std: np.ndarray, min_std: float) -> None:
+        """Per-frame input normalization (36,) mean / std (std floored at ``min_std``, the training config's
+        :attr:`~phygile.eval.train_evaluator.TrainEvaluatorConfig.min_std`)."""
         mean = np.asarray(mean, dtype=np.float32).reshape(-1)
         std = np.maximum(np.asarray(std, dtype=np.float32).reshape(-1), min_std)
         if mean.shape != (self.cfg.input_dim,) or std.shape != (self.cfg.input_dim,):

@@ -42,7 +42,7 @@ import numpy as np
 from phygile.features.layout import SLICES
 from phygile.robot.contact import foot_lowest_points, majority3, plant_on_floor, remove_foot_sliding
 from phygile.robot.g1 import G1
-from phygile.robot.kinematics import forward_kinematics
+from phygile.robot.kinematics import Kinematics, forward_kinematics
 
 
 @dataclass(frozen=True)
@@ -61,15 +61,17 @@ def stance_from_features(feats: np.ndarray, threshold: float = 0.5) -> np.ndarra
     return majority3(np.stack([c[:, 0] | c[:, 1], c[:, 2] | c[:, 3]], axis=1))
 
 
-def airborne_frames(robot: G1, qpos: np.ndarray, height: float = 0.02) -> np.ndarray:
+def airborne_frames(robot: G1, qpos: np.ndarray, height: float = 0.02, kin: Kinematics | None = None) -> np.ndarray:
     """(T,) bool: frames in which the lowest collision point of each foot is more than ``height`` above the
     motion's own floor level, the median over frames of the lower foot's lowest point (the raw motion's root
     height is not yet aligned to z = 0, and sinks or floats by a few millimetres from frame to frame); a
-    one-frame blip (a rattle of the root height, not a flight) is removed as the channels' flicker is."""
+    one-frame blip (a rattle of the root height, not a flight) is removed as the channels' flicker is.
+    ``kin``: ``qpos``'s forward kinematics with geoms where the caller has it (computed otherwise)."""
     q = np.asarray(qpos, np.float64)
     if not len(q):
         return np.zeros(0, bool)
-    feet = foot_lowest_points(robot, forward_kinematics(robot, q, with_geoms=True))  # (T, 2)
+    kin = forward_kinematics(robot, q, with_geoms=True) if kin is None else kin
+    feet = foot_lowest_points(robot, kin)  # (T, 2)
     return majority3((feet > np.median(feet.min(axis=1)) + height).all(axis=1))
 
 
@@ -81,8 +83,12 @@ def make_contact_consistent(robot: G1, qpos: np.ndarray, feats: np.ndarray, ik: 
     stance = stance_from_features(feats)
     if len(stance) != len(qpos):
         raise ValueError(f"contact: {len(stance)} feature frames for {len(qpos)} motion frames")
+    q, slid = np.array(qpos, np.float64), 0.0
+    kin = forward_kinematics(robot, q, with_geoms=True) if len(q) else None  # one FK for the flights and the floor
     if flight_height is not None:
-        stance &= ~airborne_frames(robot, qpos, flight_height)[:, None]
-    q, slid = remove_foot_sliding(robot, qpos, stance) if root_from_feet else (np.array(qpos, np.float64), 0.0)
-    q, shift = plant_on_floor(robot, q, stance, pin=ik)
+        stance &= ~airborne_frames(robot, q, flight_height, kin)[:, None]
+    if root_from_feet:
+        q, slid = remove_foot_sliding(robot, q, stance)
+        kin = None  # the root moved
+    q, shift = plant_on_floor(robot, q, stance, pin=ik, kin=kin)
     return ContactResult(q, stance, shift, slid)

@@ -11,8 +11,9 @@
 
 ``∗`` is a 1-D convolution over frames of ``temporal_kernel`` taps (zero padding at the sequence ends and at
 padded frames; 1 = the paper's per-frame linear layer): a temporal inductive bias that a transformer of this
-size does not learn in a CPU budget of steps: with 3 taps the sampled motion's joint acceleration falls about
-tenfold, to about twice ground truth's (docs/generator.md "Temporal convolutions").
+size does not learn in a CPU budget of steps: with 3 taps the sampled motion's joint acceleration fell about
+eightfold, from 23× ground truth's to 2.9× (docs/generator.md "Temporal convolutions"; 2.5× in the pipeline's
+current table, ``metrics/generation.md``).
 
 The TP-MoE spatial mask uses the head-averaged cross-attention weights of the N *token* slots; the
 summary slot (index 0 of the memory) is excluded, so A_ti over tokens sums to ≤ 1 (the rest went to the

@@ -136,8 +136,11 @@ class TrackingEnv(VecEnv):
     @property
     def frame(self) -> Tensor:
         """(E,) current reference frame of every env (start frame + elapsed control steps)."""
-        steps = self.episode_length_buf.to(torch.float64) * self._frames_per_step
-        return self.start_frame + torch.round(steps).long()
+        return self._frame_after(self.episode_length_buf)
+
+    def _frame_after(self, steps: Tensor) -> Tensor:
+        """(E,) the reference frame ``steps`` control steps into each env's episode."""
+        return self.start_frame + torch.round(steps.to(torch.float64) * self._frames_per_step).long()
 
     def motion_ended(self) -> Tensor:
         """(E,) bool: the reference reached its clip's last frame."""
@@ -209,14 +212,12 @@ class TrackingEnv(VecEnv):
 
     def targets(self, actions: Tensor) -> Tensor:
         """(E, 29) PD joint position targets of ``actions`` (around the action origin, plus the feedforward)."""
-        if self.action_origin == "default" and self.feedforward == "none":
-            return self.default_targets + self.action_scale * actions
-        steps = (self.episode_length_buf + 1).to(torch.float64) * self._frames_per_step
-        nxt = self.start_frame + torch.round(steps).long()  # the frame this step is scored on
+        scored = self.action_origin == "reference" or self.feedforward != "none"
+        nxt = self._frame_after(self.episode_length_buf + 1) if scored else None  # the step's scored frame
+        origin = self.default_targets
         if self.action_origin == "reference":
-            q = self.motion_lib.joint_pos(self.clip, nxt) + self.joint_offset + self.action_scale * actions
-        else:
-            q = self.default_targets + self.action_scale * actions
+            origin = self.motion_lib.joint_pos(self.clip, nxt) + self.joint_offset
+        q = origin + self.action_scale * actions
         if self.feedforward == "none":
             return q
         ff = self._kd * self.motion_lib.joint_vel(self.clip, nxt)

@@ -62,11 +62,13 @@ def foot_lowest_points(robot: G1, kin: Kinematics) -> np.ndarray:
     return np.stack([lowest_point(robot, kin, p) for p in surface_sets(robot)[1]], axis=1)
 
 
-def align_to_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def align_to_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray, kin: Kinematics | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Root height shifted so the lowest stance foot touches z = 0 (see module docstring); (qpos, shift per
-    frame, :func:`foot_lowest_points` of the shifted motion)."""
+    frame, :func:`foot_lowest_points` of the shifted motion). ``kin``: ``qpos``'s forward kinematics with
+    geoms where the caller has it (computed otherwise)."""
     qpos = np.array(qpos, dtype=np.float64)
-    kin = forward_kinematics(robot, qpos, with_geoms=True)
+    kin = forward_kinematics(robot, qpos, with_geoms=True) if kin is None else kin
     feet = foot_lowest_points(robot, kin)  # (T, 2)
     body_low = lowest_point(robot, kin, surface_sets(robot)[0])
     in_stance = stance.any(axis=1)
@@ -120,22 +122,19 @@ def _sole_point(m: Any, d: Any, qpos: np.ndarray, body: int) -> np.ndarray:
     return d.xpos[body] + d.xmat[body].reshape(3, 3) @ SOLE_POINT
 
 
-def _fade(offsets: np.ndarray, stance: np.ndarray, stance_runs: list[tuple[int, int]], blend: int) -> np.ndarray:
+def _fade(offsets: np.ndarray, stance: np.ndarray, blend: int) -> np.ndarray:
     """Stance-frame joint offsets faded out over the ``blend`` swing frames after lift-off and in over the
-    ``blend`` swing frames before touch-down (weight 1 − k/(blend+1) at k frames away); a swing frame within
-    reach of both keeps the fade-out."""
+    ``blend`` swing frames before touch-down (weight 1 − k/(blend+1) at k frames from the nearest stance frame
+    on that side); a swing frame within reach of both keeps the fade-out."""
+    n, t = len(offsets), np.arange(len(offsets))
+    last = np.maximum.accumulate(np.where(stance, t, -1))  # the latest stance frame at or before t (-1: none)
+    nxt = np.minimum.accumulate(np.where(stance, t, n)[::-1])[::-1]  # the next one at or after t (n: none)
+    k_out, k_in = t - last, nxt - t
+    fade_out = ~stance & (last >= 0) & (k_out <= blend)
+    fade_in = ~stance & ~fade_out & (nxt < n) & (k_in <= blend)
     out = offsets.copy()
-    faded = np.zeros(len(offsets), bool)
-    for _, stop in stance_runs:
-        for k in range(1, blend + 1):
-            t = stop - 1 + k
-            if t < len(offsets) and not stance[t]:
-                out[t], faded[t] = offsets[stop - 1] * (1 - k / (blend + 1)), True
-    for start, _ in stance_runs:
-        for k in range(1, blend + 1):
-            t = start - k
-            if t >= 0 and not stance[t] and not faded[t]:
-                out[t] = offsets[start] * (1 - k / (blend + 1))
+    out[fade_out] = offsets[last[fade_out]] * (1 - k_out[fade_out] / (blend + 1))[:, None]
+    out[fade_in] = offsets[nxt[fade_in]] * (1 - k_in[fade_in] / (blend + 1))[:, None]
     return out
 
 
@@ -208,8 +207,7 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, low: np.nda
         qcols, vcols = robot.qpos_adr[joints], robot.dof_adr[joints]
         knee = int(robot.qpos_adr[JOINT_NAMES.index(prefix + "knee_joint")])
         offsets = np.zeros((len(qpos), len(joints)))
-        stance_runs = runs(stance[:, side])
-        for start, stop in stance_runs:
+        for start, stop in runs(stance[:, side]):
             xy = _sole_point(m, d, out[start + int(np.argmin(low[start:stop, side]))], body)[:2]
             for t in range(start, stop):
                 d.qpos[:] = out[t]
@@ -235,15 +233,16 @@ def pin_stance_feet(robot: G1, qpos: np.ndarray, stance: np.ndarray, low: np.nda
                 if np.linalg.norm(pos_err) > max_residual:  # out of reach: re-plant where the motion puts it
                     xy = _sole_point(m, d, out[t], body)[:2]
                 offsets[t] = d.qpos[qcols] - out[t, qcols]
-        offsets = _fade(offsets, stance[:, side], stance_runs, blend)
+        offsets = _fade(offsets, stance[:, side], blend)
         out[:, qcols] = np.clip(out[:, qcols] + offsets, lo[joints], hi[joints])
     return out
 
 
-def plant_on_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray, pin: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """The clean-up in order (module docstring): :func:`align_to_floor`, :func:`pin_stance_feet` (``pin``),
-    :func:`lift_above_floor`. Returns (qpos, root height added per frame)."""
-    q, shift, low = align_to_floor(robot, qpos, stance)
+def plant_on_floor(robot: G1, qpos: np.ndarray, stance: np.ndarray, pin: bool = True,
+                   kin: Kinematics | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The clean-up in order (module docstring): :func:`align_to_floor` (``kin`` as there),
+    :func:`pin_stance_feet` (``pin``), :func:`lift_above_floor`. Returns (qpos, root height added per frame)."""
+    q, shift, low = align_to_floor(robot, qpos, stance, kin)
     if pin:
         q = pin_stance_feet(robot, q, stance, low=low)
     q, lift = lift_above_floor(robot, q)

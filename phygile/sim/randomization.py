@@ -208,7 +208,7 @@ def perturb_reset_state(cfg: DomainRandConfig, qpos: torch.Tensor, qvel: torch.T
     q, v = qpos.clone(), qvel.clone()
     q[:, :3] += box(cfg.reset_pos, (n, 3))
     rpy = box(cfg.reset_rpy, (n, 3))
-    qx, qy, qz = (axis_quat(rpy[:, k], k) for k in range(3))
+    qx, qy, qz = (axis_quat(k, rpy[:, k]) for k in range(3))
     old = qpos[:, 3:7]
     q[:, 3:7] = quat_normalize(quat_mul(quat_mul(quat_mul(qz, qy), qx), old))
     v[:, :3] += box(cfg.reset_lin_vel, (n, 3))

@@ -107,6 +107,14 @@ def joint_limit_excess(joint_pos: Tensor, limits: Tensor, factor: float = 0.9) -
     return ((mid - half - joint_pos).clamp_min(0) + (joint_pos - mid - half).clamp_min(0)).sum(-1)
 
 
+def joint_limit_penalty(joint_pos: Tensor, limits: Tensor, cfg: RewardConfig) -> Tensor:
+    """The joint-limit term of ``cfg.joint_limit_form``: :func:`joint_limit_violations` ("count", the paper's)
+    or :func:`joint_limit_excess` ("soft", mjlab's), per env."""
+    if cfg.joint_limit_form == "count":
+        return joint_limit_violations(joint_pos, limits, cfg.joint_limit_tolerance)
+    return joint_limit_excess(joint_pos, limits, cfg.joint_limit_soft_factor)
+
+
 def undesired_contacts(contact_force: Tensor, bodies: Tensor, threshold: float) -> Tensor:
     """Number of ``bodies`` with contact force above ``threshold`` per env (float)."""
     return (contact_force[:, bodies] > threshold).sum(-1).to(contact_force.dtype)
@@ -125,10 +133,7 @@ def compute_rewards(state: SimState, ref: RefState, actions: Tensor, prev_action
         "body_lin_vel": c.body_lin_vel_w * exp_kernel(body_lin_vel_error(state, ref, idx), c.body_lin_vel_sigma),
         "body_ang_vel": c.body_ang_vel_w * exp_kernel(body_ang_vel_error(state, ref, idx), c.body_ang_vel_sigma),
         "action_rate": c.action_rate_w * action_rate(actions, prev_actions),
-        "joint_limit": c.joint_limit_w * (
-            joint_limit_violations(state.joint_pos, idx.joint_limits, c.joint_limit_tolerance)
-            if c.joint_limit_form == "count" else
-            joint_limit_excess(state.joint_pos, idx.joint_limits, c.joint_limit_soft_factor)),
+        "joint_limit": c.joint_limit_w * joint_limit_penalty(state.joint_pos, idx.joint_limits, c),
         "undesired_contacts": c.undesired_contacts_w
         * undesired_contacts(state.contact_force, idx.undesired_contact, c.contact_threshold),
     }
