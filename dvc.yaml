@@ -380,6 +380,7 @@ stages:
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
+      - phygile/gmt/resume.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
@@ -445,6 +446,7 @@ stages:
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
+      - phygile/gmt/resume.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
@@ -518,6 +520,7 @@ stages:
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
+      - phygile/gmt/resume.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
@@ -601,6 +604,7 @@ stages:
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
+      - phygile/gmt/resume.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
@@ -791,9 +795,6 @@ stages:
       - phygile/gmt/mcap_log.py
       - phygile/gmt/motion_lib.py
       - phygile/robot
-      - phygile/robot/contact.py
-      - phygile/robot/dynamics.py
-      - phygile/robot/floor.py
       - phygile/sim/__init__.py
       - phygile/sim/mujoco_backend.py
       - phygile/sim/state.py

@@ -4,7 +4,7 @@ resumed from the last checkpoint of ``ablate_gmt_stage_one@<variant>`` (nothing 
 without Stage II), then ``eval_tracking``'s protocol on ``ablate_gmt.split`` (no MCAP).
 
 Params: ``ablate_gmt``, ``train_gmt``, ``gmt``, ``domain_rand``, ``eval_tracking``, ``robot``. Checkpoints persist
-in ``<out>/checkpoints``, seeded from Stage I's (``phygile.gmt.train.continue_from``): a killed Stage II resumes
+in ``<out>/checkpoints``, seeded from Stage I's (``phygile.gmt.resume.continue_from``): a killed Stage II resumes
 from its last one, a new Stage I starts it afresh.
 """
 
@@ -19,7 +19,8 @@ from phygile.core.io import write_json
 from phygile.core.params import load_params, section
 from phygile.gmt.ablation import TRAIN_KEYS, variant_setup
 from phygile.gmt.evaluate import TrackingEvalConfig, evaluate_policy_file, load_eval_clips
-from phygile.gmt.train import continue_from, stage_one_config, train_gmt
+from phygile.gmt.resume import continue_from
+from phygile.gmt.train import stage_one_config, train_gmt
 from phygile.viz.routing import routing_heatmap
 from phygile.viz.sheet import save_png
 

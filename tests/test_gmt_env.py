@@ -17,10 +17,10 @@ from phygile.data.synth.library import generate_clip
 from phygile.gmt import GMTConfig, MotionLibrary, ref_to_sim_state
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.mdp import compute_rewards
+from phygile.gmt.resume import latest_checkpoint
 from phygile.gmt.train import (
     GMTTrainConfig,
     evaluate_policy,
-    latest_checkpoint,
     load_policy,
     runner_config,
     select_clip_ids,

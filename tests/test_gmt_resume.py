@@ -14,14 +14,9 @@ from phygile.core.io import truncate_curves
 from phygile.core.params import ParamsError
 from phygile.gmt.curriculum import PostTrainingConfig
 from phygile.gmt.policy import load_policy
+from phygile.gmt.resume import chunks, clips_digest, continue_from, latest_checkpoint, resume_point, run_signature
 from phygile.gmt.train import (
     GMTTrainConfig,
-    _resume_point,
-    chunks,
-    clips_digest,
-    continue_from,
-    latest_checkpoint,
-    run_signature,
     save_policy,
     scaled_terminations,
     stage_one_config,
@@ -184,17 +179,17 @@ def _fake_checkpoints(ck: Path, iterations: list[int], signature: dict) -> None:
 def test_checkpoints_made_before_stage_two_serve_new_stage_two_settings(tmp_path):
     ck = tmp_path / "checkpoints"
     _fake_checkpoints(ck, [1, 3, 5, 7], {"signature": "old", "stage_one": "one", "stage_two_from": 5})
-    state, it = _resume_point(ck, "new", stage_one="one", stage_two_from=6)  # Stage II of the old run began at 5
+    state, it = resume_point(ck, "new", stage_one="one", stage_two_from=6)  # Stage II of the old run began at 5
     assert it == 3 and state["iter"] == 3
     assert sorted(p.name for p in (ck / "superseded-old").iterdir()) == ["model_5.pt", "model_7.pt"]  # kept
     assert json.loads((ck / "signature.json").read_text())["signature"] == "new"
     _fake_checkpoints(ck, [1, 3], {"signature": "new", "stage_one": "one", "stage_two_from": 6})
-    assert _resume_point(ck, "new2", stage_one="one", stage_two_from=2)[1] == 1  # a Stage II that starts earlier
-    assert _resume_point(ck, "other", stage_one="other-one", stage_two_from=None) is None  # other Stage I settings
+    assert resume_point(ck, "new2", stage_one="one", stage_two_from=2)[1] == 1  # a Stage II that starts earlier
+    assert resume_point(ck, "other", stage_one="other-one", stage_two_from=None) is None  # other Stage I settings
     assert latest_checkpoint(ck) is None
     assert json.loads((ck / "signature.json").read_text()) == {"signature": "other"}  # no Stage II: as before
     _fake_checkpoints(ck, [4], {"signature": "old"})  # a folder of before this record: only a full match serves
-    assert _resume_point(ck, "new", stage_one="one", stage_two_from=None) is None
+    assert resume_point(ck, "new", stage_one="one", stage_two_from=None) is None
 
 
 def test_stage_two_is_seeded_from_stage_one_and_reseeded_only_by_a_new_stage_one(tmp_path):

@@ -46,21 +46,18 @@ from phygile.gen.inference import TextToMotion
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
 from phygile.gmt.motion_lib import MotionLibrary, UniformSampler, standing_clip
+from phygile.gmt.resume import latest_checkpoint, restore_run_state, run_state, set_aside
 from phygile.gmt.train import (
     GMTTrainConfig,
     MetricsWriter,
     ResumableRunner,
     action_meta,
     actor_route_width,
-    latest_checkpoint,
     resolve_action_scale,
     restart_episodes,
-    restore_run_state,
-    run_state,
     runner_config,
     save_policy,
     select_clip_ids,
-    set_aside,
 )
 from phygile.robot.g1 import G1
 from phygile.sim.randomization import DomainRandConfig

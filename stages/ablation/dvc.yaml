@@ -46,6 +46,7 @@ stages:
         - phygile/gmt/moe.py
         - phygile/gmt/motion_lib.py
         - phygile/gmt/policy.py
+        - phygile/gmt/resume.py
         - phygile/gmt/train.py
         - phygile/robot/__init__.py
         - phygile/robot/contact.py
@@ -105,6 +106,7 @@ stages:
         - phygile/gmt/moe.py
         - phygile/gmt/motion_lib.py
         - phygile/gmt/policy.py
+        - phygile/gmt/resume.py
         - phygile/gmt/train.py
         - phygile/robot/__init__.py
         - phygile/robot/contact.py
@@ -173,6 +175,7 @@ stages:
       - phygile/gmt/moe.py
       - phygile/gmt/motion_lib.py
       - phygile/gmt/policy.py
+      - phygile/gmt/resume.py
       - phygile/gmt/train.py
       - phygile/robot/__init__.py
       - phygile/robot/contact.py
