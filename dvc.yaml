@@ -427,6 +427,7 @@ stages:
       - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/core/rotations_torch.py
+      - phygile/core/stats.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
@@ -658,6 +659,7 @@ stages:
       - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/core/rotations_torch.py
+      - phygile/core/stats.py
       - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
@@ -774,7 +776,16 @@ stages:
       - phygile/__init__.py
       - phygile/asfo/__init__.py
       - phygile/asfo/mirror.py
-      - phygile/core
+      - phygile/core/__init__.py
+      - phygile/core/checkpoint.py
+      - phygile/core/distributed.py
+      - phygile/core/gl.py
+      - phygile/core/io.py
+      - phygile/core/params.py
+      - phygile/core/progress.py
+      - phygile/core/rotations.py
+      - phygile/core/rotations_torch.py
+      - phygile/core/text_encoder.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py

@@ -93,7 +93,7 @@ def test_clips_run_to_their_end_and_unlabeled_clips_get_a_row(robot, long_files)
     assert set(res["zero_action"]["per_level"]) == {"1", "unlabeled"}
     assert res["zero_action"]["per_level"]["unlabeled"]["num_clips"] == 1
     table = markdown_table(res, {"zero_action": "Zero action"})
-    assert "| Zero action | unlabeled | 1 |" in table and "Survival (s)" in table
+    assert "| Zero action | unlabeled | 1 | 100.0 (20.7–100.0) |" in table and "Survival (s)" in table  # Wilson 95 %
     strict = TrackingEvalConfig(mcap_clips=0, nthread=1, unlabeled=False)
     res2 = evaluate_tracking(strict, gmt, DomainRandConfig(), robot, {"zero_action": zero_action_policy},
                              d / "motions.parquet", d / "difficulty.parquet", d / "features")

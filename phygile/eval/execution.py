@@ -41,6 +41,7 @@ import torch
 
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
+from phygile.core.stats import percent_interval, wilson_interval
 from phygile.data.ingest import resample
 from phygile.data.motion import MotionClip, read_motions
 from phygile.eval.evaluator import Evaluator
@@ -124,9 +125,12 @@ def one_shot(gen: TextToMotion, robot: G1, pairs: list[Pair], cfg: PerformConfig
 
 def execution_row(pairs: list[Pair], executed: list[bool], seconds: list[float], mpjpe: list[float],
                   tries: list[float] | None = None) -> dict[str, Any]:
-    """Aggregates overall and per level of one execution-table row."""
-    def agg(idx: list[int]) -> dict[str, float]:
-        return {"pairs": len(idx), "executed": float(np.mean([executed[i] for i in idx])),
+    """Aggregates overall and per level of one execution-table row (the executed count, its rate and the rate's
+    Wilson 95 % interval over the pairs)."""
+    def agg(idx: list[int]) -> dict[str, Any]:
+        done = sum(bool(executed[i]) for i in idx)
+        return {"pairs": len(idx), "executed": float(np.mean([executed[i] for i in idx])), "executed_count": done,
+                "executed_ci95": list(wilson_interval(done, len(idx))),
                 "executed_s": float(np.mean([seconds[i] for i in idx])),
                 "mpjpe_m": float(np.mean([mpjpe[i] for i in idx])),
                 **({"tries": float(np.mean([tries[i] for i in idx]))} if tries is not None else {})}
@@ -268,7 +272,7 @@ def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> s
              f"{p['seconds_cap']:g} s. *Executed*: tracked to the end without a failure termination and with MPJPE "
              f"≤ {p['tolerance_m']} m (loop rows: every segment accepted). Loop: {p['perform']['segment_s']:g} s "
              f"segments, {p['perform']['candidates']} candidates × ≤ {p['perform']['max_tries']} rounds per segment.",
-             "", "| Method | Executed (%) ↑ | Executed (s) ↑ | MPJPE (mm) ↓ | Candidates / prompt | "
+             "", "| Method | Executed (%, 95 % CI) ↑ | Executed (s) ↑ | MPJPE (mm) ↓ | Candidates / prompt | "
              + " | ".join(f"L{lv} (%)" for lv in levels) + " |",
              "|" + "---|" * (5 + len(levels))]
     for key, label in EXEC_LABELS.items():
@@ -278,10 +282,12 @@ def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> s
         cells = [f"{100 * ex[key]['per_level'][lv]['executed']:.0f}" if lv in ex[key]["per_level"] else "–"
                  for lv in levels]
         tries = f"{o['tries']:.1f}" if "tries" in o else "–"
-        lines.append(f"| {label} | {100 * o['executed']:.1f} | {o['executed_s']:.2f} | {1000 * o['mpjpe_m']:.0f} | "
+        lines.append(f"| {label} | {percent_interval(o['executed_count'], o['pairs'])} | {o['executed_s']:.2f} | "
+                     f"{1000 * o['mpjpe_m']:.0f} | "
                      f"{tries} | " + " | ".join(cells) + " |")
     counts = {lv: next(r["per_level"][lv]["pairs"] for r in ex.values() if lv in r["per_level"]) for lv in levels}
-    lines += ["", "Pairs per level: " + ", ".join(f"L{lv}: {n}" for lv, n in counts.items()) + ".", "",
+    lines += ["", "In brackets: the Wilson 95 % interval of the executed share over the prompts (one seed). Pairs per "
+              "level: " + ", ".join(f"L{lv}: {n}" for lv, n in counts.items()) + ".", "",
               "## Generation (the paper's table, with the fine-tuned row)", "",
               "| Method | " + " | ".join(c for _, c in GEN_COLUMNS) + " |", "|" + "---|" * (len(GEN_COLUMNS) + 1)]
     for key, label in GEN_LABELS.items():

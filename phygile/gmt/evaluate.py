@@ -35,6 +35,7 @@ from tensordict import TensorDict
 
 from phygile.core.params import bounded, from_params
 from phygile.core.progress import progress
+from phygile.core.stats import percent_interval, wilson_interval
 from phygile.data.motion import MotionClip, read_motions
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.env import TrackingEnv
@@ -152,12 +153,14 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
 
 
 def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Means over clips of the errors, success rate, failure counts."""
+    """Means over clips of the errors; completed clips, their rate and its Wilson 95 % interval; failure counts."""
     if not rows:
         return {"num_clips": 0}
     keys = (*TRACKING_ERRORS, "tracked_fraction", "tracked_s")
     agg: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in keys}
     agg["success_rate"] = float(np.mean([r["success"] for r in rows]))
+    agg["completed"] = sum(bool(r["success"]) for r in rows)
+    agg["success_ci95"] = list(wilson_interval(agg["completed"], len(rows)))
     agg["num_clips"] = len(rows)
     agg["failures"] = {f: sum(r["end"] == f for r in rows) for f in FAILURES}
     return agg
@@ -243,15 +246,15 @@ def track_clips(cfg: TrackingEvalConfig, gmt_cfg: GMTConfig, dr_cfg: DomainRandC
 
 
 def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
-    """Overall and per-level table: completed % (clips tracked to their end), tracked % of the clip and survival
-    (s) before the first failure, MPJPE / root-relative MPJPE (mm), MPJAE (rad), MPJVE (rad/s); the errors are
-    means over the steps each clip was tracked."""
-    head = ("| Policy | Level | Clips | Completed (%) ↑ | Tracked (%) ↑ | Survival (s) ↑ | MPJPE (mm) ↓ "
+    """Overall and per-level table: completed % (clips tracked to their end, with the Wilson 95 % interval over
+    clips), tracked % of the clip and survival (s) before the first failure, MPJPE / root-relative MPJPE (mm),
+    MPJAE (rad), MPJVE (rad/s); the errors are means over the steps each clip was tracked."""
+    head = ("| Policy | Level | Clips | Completed (%, 95 % CI) ↑ | Tracked (%) ↑ | Survival (s) ↑ | MPJPE (mm) ↓ "
             "| MPJPE-local (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ |")
     lines = [head, "|" + "---|" * 10]
 
     def row(label: str, level: str, a: dict[str, Any]) -> str:
-        return (f"| {label} | {level} | {a['num_clips']} | {100 * a['success_rate']:.1f} | "
+        return (f"| {label} | {level} | {a['num_clips']} | {percent_interval(a['completed'], a['num_clips'])} | "
                 f"{100 * a['tracked_fraction']:.1f} | {a['tracked_s']:.2f} | {1000 * a['mpjpe']:.1f} | "
                 f"{1000 * a['mpjpe_local']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} |")
 
