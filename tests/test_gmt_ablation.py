@@ -90,9 +90,9 @@ def _agg(success: float, survival: float, mpjpe: float, n: int = 2) -> dict:
 
 def _result(success: float, levels: dict[str, float]) -> dict:
     return {"split": "val",
-            "trained": {"overall": _agg(success, 2.0, 0.1, 3), "per_level": {k: _agg(v, 1.5, 0.1) for k, v in
+            "trained": {"overall": _agg(success, 2.0, 0.1, 4), "per_level": {k: _agg(v, 1.5, 0.1) for k, v in
                                                                             levels.items()}},
-            "zero_action": {"overall": _agg(0.0, 1.0, 0.2, 3), "per_level": {k: _agg(0.0, 1.0, 0.2) for k in
+            "zero_action": {"overall": _agg(0.0, 1.0, 0.2, 4), "per_level": {k: _agg(0.0, 1.0, 0.2) for k in
                                                                              levels}}}
 
 
@@ -100,11 +100,11 @@ def test_table_rows_follow_the_variants_with_the_zero_action_last():
     results = {"b": _result(0.25, {"1": 0.5, "unlabeled": 0.0}), "a": _result(0.5, {"1": 1.0})}
     table = ablation_table(results, {"a": "GMT (MLP)", "b": "PhyGile", "missing": "not run"})
     lines = table.splitlines()
-    assert lines[0] == "# Tracker ablation (val split, 3 clips)"
+    assert lines[0] == "# Tracker ablation (val split, 4 clips)"
     rows = [ln for ln in lines if ln.startswith("| ") and not ln.startswith("| Variant")]
     assert [r.split(" | ")[0] for r in rows] == ["| GMT (MLP)", "| PhyGile", "| Zero action"] * 2
-    assert rows[0] == "| GMT (MLP) | 100.0 | 0.050 | 0.500 | 50.0 | 2.00 | 50.0 |"
-    assert rows[2] == "| Zero action | 200.0 | 0.050 | 0.500 | 0.0 | 1.00 | 0.0 |"
+    assert rows[0] == "| GMT (MLP) | 100.0 | 0.050 | 0.500 | 50.0 (15.0–85.0) | 2.00 | 50.0 |"  # 2 of 4: Wilson 95 %
+    assert rows[2] == "| Zero action | 200.0 | 0.050 | 0.500 | 0.0 (0.0–49.0) | 1.00 | 0.0 |"
     assert "| Variant | L1 (2) |" in table  # the per-level columns of the first variant: level 1 only
     assert rows[4] == "| PhyGile | 50.0 / 1.50 |"
     results["a"]["trained"]["per_level"]["1"] = _agg(1.0, 1.5, 0.1)
@@ -193,3 +193,10 @@ def test_the_stages_train_evaluate_and_tabulate_each_variant(ablation_project):
     with pytest.raises(FileNotFoundError, match="run stage ablate_gmt@gmt"):
         run_stage("ablation_table", "--params", params, "--results", str(root / "abl"), "--table", str(root / "t.md"),
                   "--metrics", str(root / "t.json"))
+
+
+def test_completed_count_from_the_count_or_from_an_older_results_rate():
+    from phygile.gmt.ablation import completed
+
+    assert completed({"completed": 3, "success_rate": 3 / 29, "num_clips": 29}) == 3
+    assert completed({"success_rate": 3 / 29, "num_clips": 29}) == 3  # results written before the count

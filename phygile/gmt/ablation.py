@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from phygile.core.params import ParamsError, bounded, check_keys, from_params, section
+from phygile.core.stats import percent_interval
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.train import GMTTrainConfig
 from phygile.robot import G1, G1Config
@@ -123,13 +124,19 @@ def _pct(a: dict[str, Any]) -> str:
     return f"{100 * a['success_rate']:.1f}"
 
 
+def completed(a: dict[str, Any]) -> int:
+    """Completed clips of an ``eval_tracking`` aggregate (its count; results written before the count from the rate)."""
+    return int(a["completed"]) if "completed" in a else round(a["success_rate"] * a["num_clips"])
+
+
 def ablation_table(results: dict[str, dict[str, Any]], labels: dict[str, str]) -> str:
     """Markdown of the ablation: one row per variant (in ``labels``' order) and the zero action (from the first
     variant's evaluation: every variant runs the same clips and seeds), then per-level completed % / survival.
 
     ``results[name]`` is a variant's ``eval_tracking`` result (``trained`` / ``zero_action`` → ``overall``,
-    ``per_level``). Columns: the paper's MPJPE, MPJAE, MPJVE and success (completed clips), with survival (s)
-    and tracked share of the clip; errors are means over the steps each clip was tracked.
+    ``per_level``). Columns: the paper's MPJPE, MPJAE, MPJVE and success (completed clips, with the Wilson 95 %
+    interval over clips), with survival (s) and tracked share of the clip; errors are means over the steps each
+    clip was tracked.
     """
     names = [n for n in labels if n in results]
     if not names:
@@ -138,11 +145,12 @@ def ablation_table(results: dict[str, dict[str, Any]], labels: dict[str, str]) -
     rows = [(labels[n], results[n]["trained"]) for n in names] + [("Zero action", first["zero_action"])]
     split, clips = first.get("split", "?"), first["trained"]["overall"]["num_clips"]
     lines = [f"# Tracker ablation ({split} split, {clips} clips)", "",
-             "| Variant | MPJPE (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ | Success (%) ↑ | Survival (s) ↑ "
+             "| Variant | MPJPE (mm) ↓ | MPJAE (rad) ↓ | MPJVE (rad/s) ↓ | Success (%, 95 % CI) ↑ | Survival (s) ↑ "
              "| Tracked (%) ↑ |", "|" + "---|" * 7]
     for label, r in rows:
         a = r["overall"]
-        lines.append(f"| {label} | {1000 * a['mpjpe']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} | {_pct(a)} | "
+        lines.append(f"| {label} | {1000 * a['mpjpe']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} | "
+                     f"{percent_interval(completed(a), a['num_clips'])} | "
                      f"{a['tracked_s']:.2f} | {100 * a['tracked_fraction']:.1f} |")
     levels = list(first["trained"]["per_level"])
     head = " | ".join(f"L{lv} ({first['trained']['per_level'][lv]['num_clips']})" if lv.isdigit()

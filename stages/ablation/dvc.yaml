@@ -28,6 +28,7 @@ stages:
         - phygile/core/progress.py
         - phygile/core/rotations.py
         - phygile/core/rotations_torch.py
+        - phygile/core/stats.py
         - phygile/data/__init__.py
         - phygile/data/captions.py
         - phygile/data/errors.py
@@ -158,6 +159,7 @@ stages:
       - phygile/core/progress.py
       - phygile/core/rotations.py
       - phygile/core/rotations_torch.py
+      - phygile/core/stats.py
       - phygile/data/__init__.py
       - phygile/data/captions.py
       - phygile/data/errors.py
