@@ -14,8 +14,7 @@ from pathlib import Path
 
 from phygile.core.io import write_json, write_text
 from phygile.core.params import load_params, section
-from phygile.core.stats import wilson_interval
-from phygile.gmt.ablation import AblationConfig, ablation_table, completed, ordering
+from phygile.gmt.ablation import AblationConfig, ablation_table, ordering, summary
 
 #: the paper's claimed order of success (the variants of params.yaml with these names)
 PAPER_ORDER = ["c", "cf", "cfm", "phygile"]
@@ -37,13 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         results[name] = json.loads(path.read_text(encoding="utf-8"))["tracking"]
         labels[name] = v.label
     table = ablation_table(results, labels)
-    summary = {name: {k: results[name]["trained"]["overall"][k]
-                      for k in ("success_rate", "tracked_s", "tracked_fraction", "mpjpe", "mpjae", "mpjve")}
-               for name in results}
-    for name, s in summary.items():  # the success rate's Wilson 95 % interval over the clips
-        o = results[name]["trained"]["overall"]
-        s["success_ci95"] = list(wilson_interval(completed(o), o["num_clips"]))
-    write_json(a.metrics, {"split": abl.split, "variants": summary,
+    write_json(a.metrics, {"split": abl.split, "variants": summary(results),
                            "paper_ordering": ordering(results, [n for n in PAPER_ORDER if n in results])})
     write_text(a.table, table)
     print(table)

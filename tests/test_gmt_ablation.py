@@ -200,3 +200,12 @@ def test_completed_count_from_the_count_or_from_an_older_results_rate():
 
     assert completed({"completed": 3, "success_rate": 3 / 29, "num_clips": 29}) == 3
     assert completed({"success_rate": 3 / 29, "num_clips": 29}) == 3  # results written before the count
+
+
+def test_summary_keeps_the_overall_figures_and_adds_the_interval():
+    from phygile.core.stats import wilson_interval
+    from phygile.gmt.ablation import summary
+
+    s = summary({"a": _result(0.5, {"1": 1.0})})["a"]
+    assert s["success_rate"] == 0.5 and s["mpjpe"] == 0.1 and s["tracked_s"] == 2.0
+    assert s["success_ci95"] == list(wilson_interval(2, 4))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from phygile.core.params import ParamsError, bounded, check_keys, from_params, section
-from phygile.core.stats import percent_interval
+from phygile.core.stats import percent_interval, wilson_interval
 from phygile.gmt.config import GMTConfig
 from phygile.gmt.train import GMTTrainConfig
 from phygile.robot import G1, G1Config
@@ -164,6 +164,17 @@ def ablation_table(results: dict[str, dict[str, Any]], labels: dict[str, str]) -
             cells.append("—" if a is None else f"{_pct(a)} / {a['tracked_s']:.2f}")
         lines.append(f"| {label} | {' | '.join(cells)} |")
     return "\n".join(lines) + "\n"
+
+
+def summary(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Each variant's overall figures (success rate with its Wilson 95 % interval over clips, survival, tracked
+    share, MPJPE, MPJAE, MPJVE): the ``variants`` block of ``metrics/tracking_ablation.json``."""
+    out = {}
+    for name, r in results.items():
+        a = r["trained"]["overall"]
+        out[name] = {k: a[k] for k in ("success_rate", "tracked_s", "tracked_fraction", "mpjpe", "mpjae", "mpjve")}
+        out[name]["success_ci95"] = list(wilson_interval(completed(a), a["num_clips"]))
+    return out
 
 
 def ordering(results: dict[str, dict[str, Any]], names: list[str]) -> dict[str, Any]:
