@@ -84,7 +84,8 @@ def test_a_bad_variant_names_its_dotted_key(variants, message):
 
 
 def _agg(success: float, survival: float, mpjpe: float, n: int = 2) -> dict:
-    return {"num_clips": n, "success_rate": success, "tracked_s": survival, "tracked_fraction": success,
+    return {"num_clips": n, "completed": round(success * n), "success_rate": success, "tracked_s": survival,
+            "tracked_fraction": success,
             "mpjpe": mpjpe, "mpjpe_local": mpjpe / 2, "mpjae": 0.05, "mpjve": 0.5}
 
 
@@ -193,13 +194,6 @@ def test_the_stages_train_evaluate_and_tabulate_each_variant(ablation_project):
     with pytest.raises(FileNotFoundError, match="run stage ablate_gmt@gmt"):
         run_stage("ablation_table", "--params", params, "--results", str(root / "abl"), "--table", str(root / "t.md"),
                   "--metrics", str(root / "t.json"))
-
-
-def test_completed_count_from_the_count_or_from_an_older_results_rate():
-    from phygile.gmt.ablation import completed
-
-    assert completed({"completed": 3, "success_rate": 3 / 29, "num_clips": 29}) == 3
-    assert completed({"success_rate": 3 / 29, "num_clips": 29}) == 3  # results written before the count
 
 
 def test_summary_keeps_the_overall_figures_and_adds_the_interval():

@@ -129,7 +129,7 @@ def execution_row(pairs: list[Pair], executed: list[bool], seconds: list[float],
     Wilson 95 % interval over the pairs)."""
     def agg(idx: list[int]) -> dict[str, Any]:
         done = sum(bool(executed[i]) for i in idx)
-        return {"pairs": len(idx), "executed": float(np.mean([executed[i] for i in idx])), "executed_count": done,
+        return {"pairs": len(idx), "executed": done / len(idx), "executed_count": done,
                 "executed_ci95": list(wilson_interval(done, len(idx))),
                 "executed_s": float(np.mean([seconds[i] for i in idx])),
                 "mpjpe_m": float(np.mean([mpjpe[i] for i in idx])),
@@ -283,8 +283,7 @@ def markdown_report(result: dict[str, Any], tracking_md: str | None = None) -> s
                  for lv in levels]
         tries = f"{o['tries']:.1f}" if "tries" in o else "–"
         lines.append(f"| {label} | {percent_interval(o['executed_count'], o['pairs'])} | {o['executed_s']:.2f} | "
-                     f"{1000 * o['mpjpe_m']:.0f} | "
-                     f"{tries} | " + " | ".join(cells) + " |")
+                     f"{1000 * o['mpjpe_m']:.0f} | {tries} | " + " | ".join(cells) + " |")
     counts = {lv: next(r["per_level"][lv]["pairs"] for r in ex.values() if lv in r["per_level"]) for lv in levels}
     lines += ["", "In brackets: the Wilson 95 % interval of the executed share over the prompts (one seed). Pairs per "
               "level: " + ", ".join(f"L{lv}: {n}" for lv, n in counts.items()) + ".", "",

@@ -124,11 +124,6 @@ def _pct(a: dict[str, Any]) -> str:
     return f"{100 * a['success_rate']:.1f}"
 
 
-def completed(a: dict[str, Any]) -> int:
-    """Completed clips of an ``eval_tracking`` aggregate (its count; results written before the count from the rate)."""
-    return int(a["completed"]) if "completed" in a else round(a["success_rate"] * a["num_clips"])
-
-
 def ablation_table(results: dict[str, dict[str, Any]], labels: dict[str, str]) -> str:
     """Markdown of the ablation: one row per variant (in ``labels``' order) and the zero action (from the first
     variant's evaluation: every variant runs the same clips and seeds), then per-level completed % / survival.
@@ -150,7 +145,7 @@ def ablation_table(results: dict[str, dict[str, Any]], labels: dict[str, str]) -
     for label, r in rows:
         a = r["overall"]
         lines.append(f"| {label} | {1000 * a['mpjpe']:.1f} | {a['mpjae']:.3f} | {a['mpjve']:.3f} | "
-                     f"{percent_interval(completed(a), a['num_clips'])} | "
+                     f"{percent_interval(a['completed'], a['num_clips'])} | "
                      f"{a['tracked_s']:.2f} | {100 * a['tracked_fraction']:.1f} |")
     levels = list(first["trained"]["per_level"])
     head = " | ".join(f"L{lv} ({first['trained']['per_level'][lv]['num_clips']})" if lv.isdigit()
@@ -173,7 +168,7 @@ def summary(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     for name, r in results.items():
         a = r["trained"]["overall"]
         out[name] = {k: a[k] for k in ("success_rate", "tracked_s", "tracked_fraction", "mpjpe", "mpjae", "mpjve")}
-        out[name]["success_ci95"] = list(wilson_interval(completed(a), a["num_clips"]))
+        out[name]["success_ci95"] = list(wilson_interval(a["completed"], a["num_clips"]))
     return out
 
 

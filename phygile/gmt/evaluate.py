@@ -158,8 +158,8 @@ def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
         return {"num_clips": 0}
     keys = (*TRACKING_ERRORS, "tracked_fraction", "tracked_s")
     agg: dict[str, Any] = {k: float(np.mean([r[k] for r in rows])) for k in keys}
-    agg["success_rate"] = float(np.mean([r["success"] for r in rows]))
     agg["completed"] = sum(bool(r["success"]) for r in rows)
+    agg["success_rate"] = agg["completed"] / len(rows)
     agg["success_ci95"] = list(wilson_interval(agg["completed"], len(rows)))
     agg["num_clips"] = len(rows)
     agg["failures"] = {f: sum(r["end"] == f for r in rows) for f in FAILURES}
