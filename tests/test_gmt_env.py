@@ -312,6 +312,22 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
         for k in ("mpjpe", "mpjpe_local", "mpjae", "mpjve", "tracked_fraction"):  # overall = mean over the clips
             assert o[k] == pytest.approx((rows["stand_0"][k] + rows["wave_0"][k]) / 2), k
         assert r[name]["per_level"]["1"] == o
+        # each failure names its body and the side of the reference height it left by more than the threshold
+        for row in rows.values():
+            f = row["failure"]
+            assert f["reason"] == row["end"] and abs(f["pelvis_height_offset_m"]) < 2.0
+            if row["end"] == "root_z":
+                assert f["body"] == "pelvis" and f["height_offset_m"] == f["pelvis_height_offset_m"]
+                assert abs(f["height_offset_m"]) > cfg.terminations.root_z_threshold
+            else:
+                assert f["body"] in cfg.end_effectors and abs(f["height_offset_m"]) > cfg.terminations.ee_z_threshold
+        keys = [f"{row['failure']['body']} {'below' if row['failure']['height_offset_m'] < 0 else 'above'}"
+                for row in rows.values()]
+        assert o["failure_bodies"] == {k: keys.count(k) for k in sorted(set(keys))}
+        assert o["pelvis_height_offset_at_failure_m"] == pytest.approx(
+            np.median([row["failure"]["pelvis_height_offset_m"] for row in rows.values()]))
+    # a fall: the bent policy's pelvis ends below its reference
+    assert r["bent"]["overall"]["failure_bodies"] == {"pelvis below": 2}
     # the metrics see a policy that bends every joint by 1 rad
     bent, zero = r["bent"]["overall"], r["zero_action"]["overall"]
     assert bent["mpjae"] > zero["mpjae"] + 0.2 and bent["tracked_fraction"] <= zero["tracked_fraction"]
@@ -330,7 +346,8 @@ def test_evaluate_tracking_and_mcap(robot, train_files, cfg, tmp_path):
     assert msgs["/episode_metrics"][0]["metrics"]["mpjpe"] == pytest.approx(first["mpjpe"])
     assert {"body_pos", "anchor_pos"} <= set(msgs["/reward_terms"][0]["terms"])
     table = markdown_table(r, {"bent": "bent", "zero_action": "zero"})
-    assert table.count("\n") == 2 + 2 * 2 and "| zero | 1 | 2 |" in table
+    assert table.count("\n") == 2 + 2 * 2 + 5 and "| zero | 1 | 2 |" in table
+    assert "* bent: 2 of 2 clips — pelvis below 2; pelvis -" in table  # the failure lines under the table
 
 
 def test_action_scale(robot):

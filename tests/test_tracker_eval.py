@@ -88,6 +88,7 @@ def test_clips_run_to_their_end_and_unlabeled_clips_get_a_row(robot, long_files)
                             d / "motions.parquet", d / "difficulty.parquet", d / "features")
     rows = res["zero_action"]["per_clip"]
     assert rows["stand_long"]["end"] == "completed" and rows["stand_long"]["success"]
+    assert rows["stand_long"]["failure"] is None
     assert rows["stand_long"]["tracked_s"] == pytest.approx(12.0, abs=0.021)  # not cut at the 10 s time-out
     assert rows["stand_long"]["tracked_fraction"] == pytest.approx(1.0)
     assert set(res["zero_action"]["per_level"]) == {"1", "unlabeled"}
@@ -98,3 +99,20 @@ def test_clips_run_to_their_end_and_unlabeled_clips_get_a_row(robot, long_files)
     res2 = evaluate_tracking(strict, gmt, DomainRandConfig(), robot, {"zero_action": zero_action_policy},
                              d / "motions.parquet", d / "difficulty.parquet", d / "features")
     assert res2["num_clips"] == 1
+
+
+def test_failure_record_names_the_body_furthest_off_and_the_line_counts_by_side():
+    from phygile.gmt.evaluate import failure_line, failure_record
+
+    ees = ("left_ankle", "right_ankle", "left_wrist", "right_wrist")
+    names = {"root_z": "pelvis", "anchor_ori": "torso_link"}
+    f = failure_record("ee_z", -0.21, [0.05, -0.1, -0.34, -0.31], ees, names)
+    assert f == {"reason": "ee_z", "body": "left_wrist", "height_offset_m": -0.34, "pelvis_height_offset_m": -0.21}
+    assert failure_record("ee_z", 0.0, [0.31, 0.0, -0.2, 0.0], ees, names)["body"] == "left_ankle"
+    assert failure_record("root_z", -0.35, [0.0] * 4, ees, names)["height_offset_m"] == -0.35
+    tilt = failure_record("anchor_ori", -0.05, [0.0] * 4, ees, names)
+    assert tilt["body"] == "torso_link" and tilt["height_offset_m"] is None
+    a = {"num_clips": 5, "failure_bodies": {"left_wrist below": 1, "pelvis below": 2, "torso_link": 1},
+         "pelvis_height_offset_at_failure_m": -0.214}
+    assert failure_line("GMT", a) == "GMT: 4 of 5 clips — pelvis below 2, left_wrist below 1, torso_link 1; pelvis -0.21 m"
+    assert failure_line("GMT", {"num_clips": 5, "failure_bodies": {}}) == ""

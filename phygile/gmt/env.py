@@ -42,7 +42,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from phygile.gmt.config import ROUTE_CLIP, ROUTE_LEVEL, ROUTE_SLOTS, GMTConfig, GMTIndices
-from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, tracking_errors
+from phygile.gmt.mdp import compute_observations, compute_rewards, compute_terminations, height_offsets, tracking_errors
 from phygile.gmt.motion_lib import MotionLibrary, MotionSampler, RefState, UniformSampler, ref_to_sim_state
 from phygile.robot.g1 import G1, NUM_DOF
 from phygile.sim import make_sim
@@ -264,7 +264,8 @@ class TrackingEnv(VecEnv):
             log["Metrics/episode_length"] = self.episode_length_buf[dones].float().mean() * self.dt
         extras: dict[str, Any] = {"time_outs": time_out, "log": log, "mpjpe": err, "diverged": diverged,
                                   "errors": errors, "reward_terms": terms, "reasons": reasons,
-                                  "terminated": terminated, "episode_length": self.episode_length_buf.clone()}
+                                  "terminated": terminated, "episode_length": self.episode_length_buf.clone(),
+                                  "height_offsets": height_offsets(state, ref, self.idx)}
 
         done_ids = dones.nonzero().reshape(-1)
         if self.episode_hooks:  # success: ended without a failure (a time-out or the clip's end)

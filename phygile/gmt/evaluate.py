@@ -11,9 +11,13 @@ limit of training does not apply, so every clip runs to its end or its first fai
 Per clip: MPJPE (m, global, and root-relative ``mpjpe_local``), MPJAE (rad), MPJVE (rad/s) averaged over
 the steps it ran (:mod:`phygile.gmt.mdp.metrics`), ``success`` (the clip was **completed**: tracked to its
 last frame without a failure), the tracked duration (``tracked_s``, the survival) and its fraction of the
-clip (``tracked_fraction`` = tracked steps / clip steps). Aggregates (overall and per difficulty level): means over clips of
-the errors, success rate, and the failure reasons. Every policy gets the same clips and seeds; the
-zero-action policy (PD on the default pose) is the baseline.
+clip (``tracked_fraction`` = tracked steps / clip steps), and for a clip a failure ended its ``failure``: the
+body that failed (the end effector furthest from its reference height for ``ee_z``, the pelvis for ``root_z``,
+the anchor for ``anchor_ori``), its signed height error and the pelvis's at that step (m; < 0: below the
+reference). Aggregates (overall and per difficulty level): means over clips of the errors, success rate, the
+failure reasons, which body failed on which side (``failure_bodies``) and the median pelvis height error at a
+failure: whether the clips end in a fall, a sag or a limb off its path. Every policy gets the same clips and
+seeds; the zero-action policy (PD on the default pose) is the baseline.
 
 Rollouts: the first ``mcap_clips`` clips of every policy are written to ``<rollout_dir>/<policy>.mcap``
 (one file per policy), one after another on the time axis (a 1 s gap between clips), robot and reference
@@ -23,6 +27,7 @@ bodies as ``foxglove.FrameTransforms``, the skeletons as ``foxglove.SceneUpdate`
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -106,6 +111,8 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
     sums = {k: torch.zeros(e, dtype=torch.float64) for k in TRACKING_ERRORS}
     steps = torch.zeros(e, dtype=torch.long)
     reason = [""] * e
+    failure: list[dict[str, Any] | None] = [None] * e
+    names = {"root_z": "pelvis", "anchor_ori": env.cfg.obs.anchor_body}
     recs = [_Recording([], [], [], [], [], [], []) for _ in range(record)]
     clip = env.clip.clone()
     horizon = int(torch.minimum(env.motion_lib.lengths[clip] - 1,
@@ -134,6 +141,9 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
                     reason[i] = "diverged"
                 elif bool(extras["terminated"][i]):
                     reason[i] = next(n for n in FAILURES[:3] if bool(extras["reasons"][n][i]))
+                    failure[i] = failure_record(reason[i], float(extras["height_offsets"]["root"][i]),
+                                                extras["height_offsets"]["ee"][i].tolist(), env.cfg.end_effectors,
+                                                names)
                 else:  # the eval env has no time-out: a done without failure is the clip's end
                     reason[i] = "completed"
             active &= ~ended
@@ -148,12 +158,33 @@ def _run_batch(env: TrackingEnv, policy: Policy, record: int) -> tuple[list[dict
         res["success"] = res["end"] == "completed"
         res["tracked_s"] = int(steps[i]) * env.dt
         res["tracked_fraction"] = min(1.0, int(steps[i]) / max(int(lengths[i]) - 1, 1))
+        res["failure"] = failure[i]
         out.append(res)
     return out, recs
 
 
+def failure_record(reason: str, root_offset: float, ee_offsets: list[float], ee_names: tuple[str, ...],
+                   names: dict[str, str]) -> dict[str, Any]:
+    """What ended a clip (``reason`` a failure term): the failing body — for ``ee_z`` the end effector furthest
+    from its reference height, else ``names[reason]`` — its signed height error (the pelvis's for ``root_z``;
+    none for the tilt of ``anchor_ori``) and the pelvis's, m (< 0: below the reference)."""
+    if reason == "ee_z":
+        j = int(np.argmax(np.abs(ee_offsets)))
+        body, offset = ee_names[j], float(ee_offsets[j])
+    else:
+        body, offset = names[reason], (root_offset if reason == "root_z" else None)
+    return {"reason": reason, "body": body, "height_offset_m": offset, "pelvis_height_offset_m": root_offset}
+
+
+def _failure_key(f: dict[str, Any]) -> str:
+    off = f["height_offset_m"]
+    return f["body"] if off is None else f"{f['body']} {'below' if off < 0 else 'above'}"
+
+
 def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Means over clips of the errors; completed clips, their rate and its Wilson 95 % interval; failure counts."""
+    """Means over clips of the errors; completed clips, their rate and its Wilson 95 % interval; failure counts,
+    the failing bodies (:func:`failure_record`, counted by body and side) and the median pelvis height error at a
+    failure."""
     if not rows:
         return {"num_clips": 0}
     keys = (*TRACKING_ERRORS, "tracked_fraction", "tracked_s")
@@ -163,6 +194,10 @@ def _aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
     agg["success_ci95"] = list(wilson_interval(agg["completed"], len(rows)))
     agg["num_clips"] = len(rows)
     agg["failures"] = {f: sum(r["end"] == f for r in rows) for f in FAILURES}
+    fails = [r["failure"] for r in rows if r.get("failure")]
+    agg["failure_bodies"] = dict(sorted(Counter(_failure_key(f) for f in fails).items()))
+    if fails:
+        agg["pelvis_height_offset_at_failure_m"] = float(np.median([f["pelvis_height_offset_m"] for f in fails]))
     return agg
 
 
@@ -174,7 +209,7 @@ def _write_mcap(path: Path, robot: G1, recs: list[_Recording], rows: list[dict[s
                 w.write_step(t0 + s * dt, r.body_pos[s], r.body_quat[s], r.ref_pos[s], r.ref_quat[s], r.joint_pos[s],
                              r.joint_vel[s], r.terms[s], env_id=k)
             t0 += len(r.body_pos) * dt
-            metrics = {key: float(v) for key, v in rows[k].items() if key != "end"}
+            metrics = {key: float(v) for key, v in rows[k].items() if key not in ("end", "failure")}
             w.write_episode(t0, {**metrics, "clip_index": float(k)}, env_id=k)
             t0 += 1.0
 
@@ -264,7 +299,22 @@ def markdown_table(result: dict[str, Any], labels: dict[str, str]) -> str:
         lines.append(row(label, "all", result[key]["overall"]))
         for lv, a in result[key]["per_level"].items():
             lines.append(row(label, lv, a))
+    notes = [failure_line(labels[k], result[k]["overall"]) for k in labels if k in result]
+    if any(notes):
+        lines += ["", "What ended the clips (all levels; the failing body, its side of the reference height, the "
+                  "pelvis's median height error at the failure):", ""] + [f"* {n}" for n in notes if n]
     return "\n".join(lines) + "\n"
+
+
+def failure_line(label: str, a: dict[str, Any]) -> str:
+    """``"GMT: 26 of 33 clips — left_wrist_yaw_link below 10, …; pelvis -0.23 m"`` ('' without failures)."""
+    bodies = a.get("failure_bodies") or {}
+    if not bodies:
+        return ""
+    n = sum(bodies.values())
+    parts = ", ".join(f"{k} {v}" for k, v in sorted(bodies.items(), key=lambda kv: (-kv[1], kv[0])))
+    return (f"{label}: {n} of {a['num_clips']} clips — {parts}; pelvis "
+            f"{a['pelvis_height_offset_at_failure_m']:+.2f} m")
 
 
 #: row labels of the tracking table

@@ -22,8 +22,13 @@ from phygile.sim.state import SimState
 Tensor = torch.Tensor
 
 
+def root_z_offset(state: SimState, ref: RefState, idx: GMTIndices) -> Tensor:
+    """(E,) signed pelvis height error z − ẑ (m; < 0: below the reference)."""
+    return state.body_pos[:, idx.root, 2] - ref.body_pos[:, idx.root, 2]
+
+
 def root_z_error(state: SimState, ref: RefState, idx: GMTIndices) -> Tensor:
-    return (state.body_pos[:, idx.root, 2] - ref.body_pos[:, idx.root, 2]).abs()
+    return root_z_offset(state, ref, idx).abs()
 
 
 def anchor_gravity_error(state: SimState, ref: RefState, idx: GMTIndices) -> Tensor:
@@ -32,10 +37,21 @@ def anchor_gravity_error(state: SimState, ref: RefState, idx: GMTIndices) -> Ten
     return (g[:, 2] - g_ref[:, 2]).abs()
 
 
+def ee_z_offset(state: SimState, ref: RefState, idx: GMTIndices) -> Tensor:
+    """(E, n_ee) signed end-effector height errors z − ẑ (m)."""
+    e = idx.end_effectors
+    return state.body_pos[:, e, 2] - ref.body_pos[:, e, 2]
+
+
 def ee_z_error(state: SimState, ref: RefState, idx: GMTIndices) -> Tensor:
     """(E, n_ee) absolute height errors."""
-    e = idx.end_effectors
-    return (state.body_pos[:, e, 2] - ref.body_pos[:, e, 2]).abs()
+    return ee_z_offset(state, ref, idx).abs()
+
+
+def height_offsets(state: SimState, ref: RefState, idx: GMTIndices) -> dict[str, Tensor]:
+    """The signed heights two failure terms threshold, for the evaluation's failure records: ``root`` (E,) and
+    ``ee`` (E, n_ee), m."""
+    return {"root": root_z_offset(state, ref, idx), "ee": ee_z_offset(state, ref, idx)}
 
 
 def compute_terminations(state: SimState, ref: RefState, idx: GMTIndices, cfg: TerminationConfig,
