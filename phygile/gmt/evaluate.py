@@ -16,7 +16,7 @@ body that failed (the end effector furthest from its reference height for ``ee_z
 the anchor for ``anchor_ori``), its signed height error and the pelvis's at that step (m; < 0: below the
 reference). Aggregates (overall and per difficulty level): means over clips of the errors, success rate, the
 failure reasons, which body failed on which side (``failure_bodies``) and the median pelvis height error at a
-failure: whether the clips end in a fall, a sag or a limb off its path. Every policy gets the same clips and
+failure: whether the clips end in a fall or with a limb off its path. Every policy gets the same clips and
 seeds; the zero-action policy (PD on the default pose) is the baseline.
 
 Rollouts: the first ``mcap_clips`` clips of every policy are written to ``<rollout_dir>/<policy>.mcap``
