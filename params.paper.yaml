@@ -238,8 +238,6 @@ gmt:                      # the tracking MDP (paper, GMT appendix); same values 
     noise_ang_vel: 0.2
     noise_joint_pos: 0.01
     noise_joint_vel: 0.5
-    policy_lin_vel: false     # the paper's 616-D policy observation
-    noise_lin_vel: 0.5
   rewards:                # r = w exp(-e / sigma^2)
     anchor_pos_w: 0.8
     anchor_pos_sigma: 0.2

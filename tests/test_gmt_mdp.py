@@ -510,19 +510,3 @@ def test_group_shares_keep_duration_weighting_inside_a_group(robot, clips) -> No
     n0, n1 = (float(v) for v in lib3.lengths[:2] - 1)
     torch.testing.assert_close(s.probs, torch.tensor([0.6 * n0 / (n0 + n1), 0.6 * n1 / (n0 + n1), 0.4],
                                                      dtype=torch.float64))
-
-
-def test_policy_lin_vel_adds_the_critics_base_velocity_after_the_angular_velocity(lib, cfg, idx) -> None:
-    ref_cmd, state = _batch(lib, cfg, robot_shift=2)
-    act = torch.randn(4, 29, generator=torch.Generator().manual_seed(0))
-    on = replace(cfg.obs, policy_lin_vel=True)
-    base = compute_observations(state, ref_cmd, act, idx, cfg.obs, noise=False)
-    obs = compute_observations(state, ref_cmd, act, idx, on, noise=False)
-    assert obs["policy"].shape == (4, 619) == (4, on.policy_dim)
-    lin = obs["policy"][:, 529:532]  # command 520, anchor orientation 6, angular velocity 3
-    torch.testing.assert_close(lin, obs["critic"][:, 520 + 3 + 6 + 3 * 14 + 6 * 14 : 520 + 3 + 6 + 3 * 14 + 6 * 14 + 3])
-    assert torch.equal(torch.cat([obs["policy"][:, :529], obs["policy"][:, 532:]], 1), base["policy"])
-    # its noise has its own half-width
-    noisy = compute_observations(state, ref_cmd, act, idx, on, generator=torch.Generator().manual_seed(5))
-    d = (noisy["policy"][:, 529:532] - lin).abs()
-    assert bool((d <= on.noise_lin_vel + 1e-6).all()) and float(d.max()) > on.noise_ang_vel

@@ -77,9 +77,7 @@ class ObsConfig:
     """Observation layout and noise (paper, GMT appendix observation table; ``gmt.obs``).
 
     The command holds the reference at offsets ``(0, *short_horizon, long_stride·1 … long_stride·long_horizon)``
-    frames, i.e. (0, 1, 2, 20, 40, 60, 80, 100) at 50 Hz by default. ``policy_lin_vel`` adds the base linear
-    velocity (root frame, the critic's term) to the policy after its angular velocity: mjlab's tracking actor has
-    it, the paper's 616-D one does not (on hardware it needs a state estimator); off by default.
+    frames, i.e. (0, 1, 2, 20, 40, 60, 80, 100) at 50 Hz by default.
     """
 
     anchor_body: str = "torso_link"  # or "pelvis"
@@ -92,8 +90,6 @@ class ObsConfig:
     noise_ang_vel: float = bounded(0.2, ge=0)
     noise_joint_pos: float = bounded(0.01, ge=0)
     noise_joint_vel: float = bounded(0.5, ge=0)
-    policy_lin_vel: bool = False
-    noise_lin_vel: float = bounded(0.5, ge=0)  # mjlab's tracking task
 
     def __post_init__(self) -> None:
         self.short_horizon = tuple(int(k) for k in self.short_horizon)
@@ -117,7 +113,7 @@ class ObsConfig:
 
     @property
     def policy_dim(self) -> int:
-        return self.command_dim + 6 + 3 + 3 * NUM_DOF + (3 if self.policy_lin_vel else 0)
+        return self.command_dim + 6 + 3 + 3 * NUM_DOF
 
     @property
     def critic_dim(self) -> int:

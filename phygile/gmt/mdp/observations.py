@@ -90,17 +90,14 @@ def policy_terms(state: SimState, ref_cmd: RefState, prev_actions: Tensor, idx: 
         "command": command_frames(state, ref_cmd, idx).flatten(1) if command is None else command,
         "anchor_ori": anchor_ori_error_6d(state, ref, idx),
         "base_ang_vel": base_ang_vel(state, idx),
-        **({"base_lin_vel": base_lin_vel(state, idx)} if o.policy_lin_vel else {}),
         "joint_pos": state.joint_pos - idx.default_dof,
         "joint_vel": state.joint_vel,
         "actions": prev_actions,
     }
     if o.noise if noise is None else noise:
         for name, width in (("anchor_ori", o.noise_anchor_ori), ("base_ang_vel", o.noise_ang_vel),
-                            ("base_lin_vel", o.noise_lin_vel), ("joint_pos", o.noise_joint_pos),
-                            ("joint_vel", o.noise_joint_vel)):
-            if name in terms:
-                terms[name] = _uniform(terms[name], width, generator)
+                            ("joint_pos", o.noise_joint_pos), ("joint_vel", o.noise_joint_vel)):
+            terms[name] = _uniform(terms[name], width, generator)
     return terms
 
 
